@@ -1,0 +1,79 @@
+"""The ``qran`` command line.
+
+Bad input ends with one line on stderr naming the problem and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from qran_jax import __version__
+
+
+class UsageError(Exception):
+    """A problem with the user's input: printed as one line, exit status 2."""
+
+
+def _demo_ran(args: argparse.Namespace) -> int:
+    """Fits a 1-D function with a RAN and prints the neuron count and the error."""
+    import jax
+    import numpy as np
+
+    from qran_jax import ran
+
+    config = ran.RANConfig(
+        capacity=256, input_dim=1, eta0=0.05, tau=args.samples / 4, d_max=0.5, d_min=0.02,
+        err_threshold=0.05, basis=args.basis,
+    )
+    rng = np.random.default_rng(args.seed)
+    xs = rng.uniform(0.0, 1.0, (args.samples, 1))
+    ys = np.sin(2 * np.pi * xs[:, 0]) + 0.5 * np.cos(5 * np.pi * xs[:, 0])
+    state, info = jax.jit(lambda a, b: ran.fit(config, a, b, epochs=args.epochs))(xs, ys)
+    grid = np.linspace(0.0, 1.0, 501)[:, None]
+    truth = np.sin(2 * np.pi * grid[:, 0]) + 0.5 * np.cos(5 * np.pi * grid[:, 0])
+    pred = np.asarray(ran.predict_batch(config, state, grid))
+    nrmse = float(np.sqrt(np.mean((pred - truth) ** 2)) / np.std(truth))
+    print(f"RAN demo: f(x) = sin(2 pi x) + 0.5 cos(5 pi x), {args.samples} samples x {args.epochs} epochs")
+    print(f"  basis      {config.basis}")
+    print(f"  neurons    {int(state.count)} of capacity {config.capacity}")
+    print(f"  inserted   {int(info.inserted.sum())} over {int(state.n_updates)} updates")
+    print(f"  NRMSE      {nrmse:.4f} (RMS error / std of f on a 501-point grid)")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="qran", description="Q-RAN docking experiments in JAX (see README.md)."
+    )
+    parser.add_argument("--version", action="version", version=f"qran_jax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    demo = sub.add_parser("demo", help="small self-contained demonstrations")
+    demo_sub = demo.add_subparsers(dest="demo", metavar="DEMO", required=True)
+    demo_ran = demo_sub.add_parser("ran", help="fit a 1-D function with a growing RAN")
+    demo_ran.add_argument("--samples", type=int, default=2000)
+    demo_ran.add_argument("--epochs", type=int, default=3)
+    demo_ran.add_argument("--basis", choices=("gaussian", "quadratic"), default="gaussian")
+    demo_ran.add_argument("--seed", type=int, default=0)
+    demo_ran.set_defaults(func=_demo_ran)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``qran`` console script."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return args.func(args)
+    except (UsageError, FileNotFoundError) as err:
+        print(f"qran: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
