@@ -43,12 +43,56 @@ def _demo_ran(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run(args: argparse.Namespace) -> int:
+    """Runs an experiment config and writes config.json, metrics.npz and summary.json."""
+    import json
+    from pathlib import Path
+
+    from qran_jax import config as cfg_mod
+    from qran_jax import experiment, results
+
+    overrides = list(args.set or [])
+    if args.seeds is not None:
+        overrides.append(f"experiment.seeds={args.seeds}")
+    config = cfg_mod.load(args.config, overrides)
+    out = Path(args.out) if args.out else Path("runs") / config.experiment.name
+    if out.exists() and not args.force:
+        raise UsageError(f"output directory {out} exists; pass --force to replace it")
+    res = experiment.run(config, progress=not args.quiet)
+    summary = results.write_run(out, config.to_dict(), res, force=args.force,
+                                extra={"versions": _versions()})
+    print(results.console_table(summary))
+    print(f"wrote {out}/config.json, metrics.npz, summary.json")
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+def _versions() -> dict[str, str]:
+    import jax
+    import mujoco
+
+    return {"qran_jax": __version__, "jax": jax.__version__, "mujoco": mujoco.__version__,
+            "backend": jax.default_backend(), "devices": str(jax.device_count())}
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="qran", description="Q-RAN docking experiments in JAX (see README.md)."
     )
     parser.add_argument("--version", action="version", version=f"qran_jax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    run = sub.add_parser("run", help="train and evaluate Q-RAN as a TOML config says")
+    run.add_argument("config", help="path to a TOML config (see configs/)")
+    run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                     help="override one config value (repeatable), e.g. --set ran.eta0=0.1")
+    run.add_argument("--seeds", type=int, help="shorthand for --set experiment.seeds=N")
+    run.add_argument("--out", help="output directory (default runs/<experiment.name>)")
+    run.add_argument("--force", action="store_true", help="replace an existing output directory")
+    run.add_argument("--quiet", action="store_true", help="no progress lines")
+    run.add_argument("--json", action="store_true", help="also print summary.json to stdout")
+    run.set_defaults(func=_run)
 
     demo = sub.add_parser("demo", help="small self-contained demonstrations")
     demo_sub = demo.add_subparsers(dest="demo", metavar="DEMO", required=True)
@@ -68,9 +112,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    from qran_jax.config import ConfigError
+
     try:
         return args.func(args)
-    except (UsageError, FileNotFoundError) as err:
+    except (UsageError, ConfigError, FileNotFoundError, FileExistsError) as err:
         print(f"qran: error: {err}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,188 @@
+"""TOML experiment configs: stdlib ``tomllib`` into frozen, validated dataclasses.
+
+A config file has one table per section (``[experiment]``, ``[env]``, ``[ran]``, ``[qlearning]``,
+``[supervised]``, ``[supervised_ran]``) and an optional ``[sweep]`` table whose keys are
+``"section.field"`` and whose values are lists: the experiment runs the cartesian product.
+Every key is checked: unknown keys, wrong types and out-of-range values raise ``ConfigError`` with
+one line naming the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import itertools
+import tomllib
+import typing
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from qran_jax import qlearning, ran
+from qran_jax.envs import EnvParams
+from qran_jax.experiment import ExperimentConfig, SupervisedConfig
+
+
+class ConfigError(ValueError):
+    """A config problem, reported to the user as one line."""
+
+
+SECTIONS: dict[str, type] = {
+    "experiment": ExperimentConfig,
+    "env": EnvParams,
+    "ran": ran.RANConfig,
+    "qlearning": qlearning.QConfig,
+    "supervised": SupervisedConfig,
+    "supervised_ran": ran.RANConfig,
+}
+SWEEPABLE = ("env", "ran", "qlearning", "supervised", "supervised_ran")
+# Section defaults that differ from the dataclass defaults: the supervised controller maps
+# (alpha, beta) to v_rot, so its network has two inputs.
+SECTION_DEFAULTS: dict[str, dict[str, Any]] = {"supervised_ran": {"input_dim": 2}}
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A resolved experiment: one dataclass per section and the sweep axes (may be empty)."""
+
+    experiment: ExperimentConfig
+    env: EnvParams
+    ran: ran.RANConfig
+    qlearning: qlearning.QConfig
+    supervised: SupervisedConfig
+    supervised_ran: ran.RANConfig
+    sweep: tuple[tuple[str, tuple[Any, ...]], ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict of every resolved value."""
+        out = {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
+        out["sweep"] = {key: list(values) for key, values in self.sweep}
+        return out
+
+
+def _suggest(key: str, allowed: Sequence[str]) -> str:
+    close = difflib.get_close_matches(key, allowed, n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _coerce(where: str, value: Any, hint: Any) -> Any:
+    """Checks a TOML value against a dataclass field's type hint; ints are accepted as floats."""
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where} = {value!r}: expected a list")
+        (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
+        return tuple(_coerce(where, v, item) for v in value)
+    if hint is float and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if hint is bool and isinstance(value, bool):
+        return value
+    if hint is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if hint is str and isinstance(value, str):
+        return value
+    name = getattr(hint, "__name__", str(hint))
+    raise ConfigError(f"{where} = {value!r}: expected {name}")
+
+
+def build_section(section: str, table: Mapping[str, Any]) -> Any:
+    """Builds one section's dataclass from a TOML table, checking keys, types and ranges."""
+    cls = SECTIONS[section]
+    hints = typing.get_type_hints(cls)
+    allowed = [f.name for f in dataclasses.fields(cls)]
+    kwargs = dict(SECTION_DEFAULTS.get(section, {}))
+    for key, value in table.items():
+        if key not in hints:
+            raise ConfigError(
+                f"unknown key [{section}] {key}{_suggest(key, allowed)}; allowed: {', '.join(allowed)}"
+            )
+        kwargs[key] = _coerce(f"[{section}] {key}", value, hints[key])
+    try:
+        return cls(**kwargs)
+    except ValueError as err:
+        raise ConfigError(f"[{section}] {err}") from None
+
+
+def _parse_value(text: str) -> Any:
+    """A ``--set`` value: TOML syntax if it parses (numbers, true, lists, quoted strings), else str."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Applies ``section.key=value`` overrides to a raw TOML dict (returns a new dict)."""
+    raw = {k: dict(v) if isinstance(v, dict) else v for k, v in raw.items()}
+    for item in overrides:
+        path, sep, text = item.partition("=")
+        section, dot, key = path.strip().partition(".")
+        if not sep or not dot or not key:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        if section not in SECTIONS and section != "sweep":
+            raise ConfigError(
+                f"--set {item!r}: unknown section '{section}'{_suggest(section, list(SECTIONS))}; "
+                f"allowed: {', '.join(SECTIONS)}, sweep"
+            )
+        raw.setdefault(section, {})[key] = _parse_value(text.strip())
+    return raw
+
+
+def _check_sweep(table: Mapping[str, Any]) -> tuple[tuple[str, tuple[Any, ...]], ...]:
+    axes = []
+    for key, values in table.items():
+        section, _, field = key.partition(".")
+        if section not in SWEEPABLE:
+            raise ConfigError(
+                f"[sweep] '{key}': sweeps take keys section.field with section in {', '.join(SWEEPABLE)}"
+            )
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"[sweep] '{key}' = {values!r}: expected a non-empty list of values")
+        for value in values:  # each value must be valid on its own
+            build_section(section, {field: value})
+        axes.append((key, tuple(values)))
+    return tuple(axes)
+
+
+def from_dict(raw: Mapping[str, Any]) -> Config:
+    """Builds and validates a ``Config`` from a parsed TOML document."""
+    for section in raw:
+        if section not in SECTIONS and section != "sweep":
+            raise ConfigError(
+                f"unknown section [{section}]{_suggest(section, list(SECTIONS))}; "
+                f"allowed: {', '.join(SECTIONS)}, sweep"
+            )
+        if not isinstance(raw[section], dict):
+            raise ConfigError(f"[{section}] must be a table")
+    parts = {name: build_section(name, raw.get(name, {})) for name in SECTIONS}
+    return Config(**parts, sweep=_check_sweep(raw.get("sweep", {})))
+
+
+def load(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Reads a TOML config file, applies ``--set`` overrides and validates everything."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    return from_dict(apply_overrides(raw, overrides))
+
+
+def conditions(config: Config) -> list[tuple[dict[str, Any], Config]]:
+    """The cartesian product of the sweep: a list of (labels, single-condition Config)."""
+    if not config.sweep:
+        return [({}, config)]
+    keys = [key for key, _ in config.sweep]
+    out = []
+    for combo in itertools.product(*(values for _, values in config.sweep)):
+        labels = dict(zip(keys, combo, strict=True))
+        parts = {}
+        for name in SWEEPABLE:
+            changes = {k.partition(".")[2]: v for k, v in labels.items() if k.startswith(name + ".")}
+            if changes:
+                current = dataclasses.asdict(getattr(config, name))
+                parts[name] = build_section(name, {**current, **changes})
+        out.append((labels, dataclasses.replace(config, sweep=(), **parts)))
+    return out

@@ -1,0 +1,145 @@
+"""Summaries of a run and its files on disk: config.json, metrics.npz, summary.json.
+
+An output directory is written whole or not at all: files go to a temporary sibling directory that
+is renamed into place at the end, so an interrupted run never leaves something that looks finished.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qran_jax import stats
+from qran_jax.experiment import TRAJ_FIELDS, Results
+
+
+def _eval_summary(success: np.ndarray, steps: np.ndarray) -> dict[str, Any]:
+    """Success rate and steps-to-goal over seeds x poses ([S, P] arrays) with 95% CIs."""
+    n_per_seed = np.full(success.shape[0], success.shape[1])
+    rate, lo, hi = stats.bootstrap_ratio_ci(success.sum(1), n_per_seed)
+    ok_steps = np.where(success, steps, 0)
+    m, mlo, mhi = stats.bootstrap_ratio_ci(ok_steps.sum(1), success.sum(1))
+    succ = steps[success]
+    return {
+        "success_rate": rate, "success_ci95": [lo, hi], "episodes": int(success.size),
+        "successes": int(success.sum()),
+        "steps_mean": m, "steps_std": float(succ.std()) if succ.size else float("nan"),
+        "steps_ci95": [mlo, mhi],
+    }
+
+
+def _first_goal(success: np.ndarray) -> np.ndarray:
+    """[S] 1-based index of each seed's first successful training episode, or 0 if none."""
+    hit = success.any(1)
+    return np.where(hit, success.argmax(1) + 1, 0)
+
+
+def _train_summary(log) -> dict[str, Any]:
+    """Training statistics of one condition; ``log`` fields are [S, E]."""
+    success = np.asarray(log.success)
+    if success.shape[1] == 0:
+        return {"episodes": 0}
+    first = _first_goal(success)
+    tail = max(1, success.shape[1] // 10)
+    neurons = np.asarray(log.neurons)[:, -1]
+    examples = np.asarray(log.examples)[:, -1]
+    reached = first[first > 0]
+    return {
+        "episodes": int(success.shape[1]),
+        "final_neurons_mean": stats.bootstrap_mean_ci(neurons)[0],
+        "final_neurons_ci95": list(stats.bootstrap_mean_ci(neurons)[1:]),
+        "training_examples_mean": float(examples.mean()),
+        "episodes_to_first_goal_median": float(np.median(reached)) if reached.size else None,
+        "never_reached_goal_fraction": float(np.mean(first == 0)),
+        "train_success_last_10pct": float(success[:, -tail:].mean()),
+        "saturated_fraction": float(np.asarray(log.saturated)[:, -1].mean()),
+        "diverged_fraction": float(np.asarray(log.diverged)[:, -1].mean()),
+    }
+
+
+def summarize(results: Results) -> list[dict[str, Any]]:
+    """One summary dict per condition (the content of summary.json)."""
+    out = []
+    for c, labels in enumerate(results.labels):
+        out.append({
+            "condition": c,
+            "labels": labels,
+            "eval": {name: _eval_summary(np.asarray(o.success[c]), np.asarray(o.steps[c]))
+                     for name, o in results.eval.items()},
+            "train": _train_summary(type(results.train)(*(f[c] for f in results.train))),
+        })
+    return out
+
+
+def metrics_arrays(results: Results) -> dict[str, np.ndarray]:
+    """The arrays of metrics.npz (names and layout are documented in docs/outputs.md)."""
+    arrays = {f"train_{k}": np.asarray(v) for k, v in results.train._asdict().items()}
+    for name, o in results.eval.items():
+        for k, v in o._asdict().items():
+            arrays[f"eval_{name}_{k}"] = np.asarray(v)
+    for name, (traj, mask) in results.trajectories.items():
+        arrays[f"traj_{name}"] = traj.astype(np.float32)
+        arrays[f"traj_{name}_mask"] = mask
+    arrays["traj_fields"] = np.asarray(TRAJ_FIELDS)
+    return arrays
+
+
+def _fmt(x: float, spec: str = ".2f") -> str:
+    return "-" if x is None or not np.isfinite(x) else format(x, spec)
+
+
+def console_table(summary: list[dict[str, Any]]) -> str:
+    """A short fixed-width table: one row per condition and controller."""
+    head = (f"{'cond':>4}  {'controller':<10} {'success':>8} {'95% CI':>15} {'steps':>7} "
+            f"{'95% CI':>15} {'neurons':>8}  labels")
+    lines = [head, "-" * len(head)]
+    for cond in summary:
+        neurons = cond["train"].get("final_neurons_mean")
+        for name, ev in cond["eval"].items():
+            lo, hi = ev["success_ci95"]
+            slo, shi = ev["steps_ci95"]
+            lines.append(
+                f"{cond['condition']:>4}  {name:<10} {_fmt(ev['success_rate'], '.3f'):>8} "
+                f"{'[' + _fmt(lo, '.3f') + ', ' + _fmt(hi, '.3f') + ']':>15} "
+                f"{_fmt(ev['steps_mean'], '.1f'):>7} "
+                f"{'[' + _fmt(slo, '.0f') + ', ' + _fmt(shi, '.0f') + ']':>15} "
+                f"{_fmt(neurons if name == 'qran' else None, '.1f'):>8}  "
+                f"{json.dumps(cond['labels']) if cond['labels'] else ''}"
+            )
+    return "\n".join(lines)
+
+
+def write_run(out_dir: str | Path, config_dict: dict, results: Results, force: bool,
+              extra: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Writes config.json, metrics.npz and summary.json into ``out_dir`` atomically.
+
+    Raises:
+      FileExistsError: ``out_dir`` exists and ``force`` is false.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not force:
+        raise FileExistsError(f"output directory {out_dir} exists; pass --force to replace it")
+    summary = summarize(results)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        (tmp / "config.json").write_text(json.dumps({**config_dict, **(extra or {})}, indent=2))
+        np.savez_compressed(tmp / "metrics.npz", **metrics_arrays(results))
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+        if out_dir.exists():
+            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+            out_dir.rename(old)
+            tmp.rename(out_dir)
+            shutil.rmtree(old)
+        else:
+            tmp.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary
