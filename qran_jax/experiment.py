@@ -161,7 +161,8 @@ def _log_episode(agent: Agent, done, success, net, n_episodes: int) -> EpisodeLo
         neurons=net.count, examples=net.n_updates, saturated=net.saturated,
         diverged=agent.diverged,
     )
-    return jax.tree.map(lambda buf, v: buf.at[idx].set(v, mode="drop"), agent.log, values)
+    return jax.tree.map(lambda buf, v: buf.at[idx].set(v.astype(buf.dtype), mode="drop"),
+                        agent.log, values)
 
 
 def _train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
@@ -346,57 +347,69 @@ class Progress:
               f"| ETA {eta:6.1f}s", file=self.stream, flush=True)
 
 
+@functools.partial(jax.jit, static_argnames=("n_episodes", "needs_sup"))
+def _init_batch(setups: Setup, n_episodes: int, needs_sup: bool) -> Agent:
+    return jax.vmap(lambda s: init_agent(_with_keys(s), n_episodes, needs_sup))(setups)
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps", "n_episodes"), donate_argnames="agents")
+def _chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> Agent:
+    return jax.vmap(lambda s, a: train_chunk(_with_keys(s), a, n_steps, n_episodes))(setups, agents)
+
+
+@functools.partial(jax.jit, static_argnames=("n_poses", "which", "record"))
+def _eval_batch(setups: Setup, nets, priors, n_poses: int, which: str, record: bool):
+    """Evaluation of every agent (rows) from every shared pose (columns)."""
+    def one(s, net, prior):
+        s = _with_keys(s)
+        return jax.vmap(lambda p: evaluate(s, net, prior, p, which, s.env.t_max, record))(
+            jnp.arange(n_poses))
+
+    return jax.vmap(one)(setups, nets, priors)
+
+
 def run_group(parts: list, exp: ExperimentConfig, progress: Callable[[int, int], None] | None):
     """Trains and evaluates all agents of one compile group; returns a ``GroupResult``."""
     n_agents = len(parts) * exp.seeds
     setups = make_setups(parts, exp.seeds, exp.root_seed)
-    mesh = sharding.seed_mesh()
     n_pad = sharding.padded_size(n_agents)
-    setups = sharding.shard(sharding.pad(setups, n_pad), mesh)
+    setups = sharding.shard(sharding.pad(setups, n_pad), sharding.seed_mesh())
     q_cfg: qlearning.QConfig = parts[0][2]
     needs_sup = q_cfg.prior == "ran" or "ran" in exp.controllers
     n_ep = exp.train_episodes
 
-    init = jax.jit(jax.vmap(lambda s: init_agent(_with_keys(s), n_ep, needs_sup)))
-    chunk = jax.jit(jax.vmap(lambda s, a: train_chunk(_with_keys(s), a, exp.chunk_steps, n_ep)),
-                    donate_argnums=1)
-    agents = init(setups)
-    t_max = int(np.max(np.asarray(setups.env.t_max)))
+    agents = _init_batch(setups, n_ep, needs_sup)
+    t_max = setups.env.t_max
     max_chunks = -(-n_ep * (t_max + 1) // exp.chunk_steps) + 1
     for _ in range(max_chunks):
-        done = np.asarray(agents.episode)[:n_agents]
-        if n_ep == 0 or done.min() >= n_ep:
+        if n_ep == 0 or np.asarray(agents.episode)[:n_agents].min() >= n_ep:
             break
-        agents = chunk(setups, agents)
+        agents = _chunk_batch(setups, agents, exp.chunk_steps, n_ep)
         if progress is not None:
             progress(int(np.minimum(np.asarray(agents.episode)[:n_agents], n_ep).sum()),
                      int(np.asarray(agents.steps)[:n_agents].sum()))
-    outcomes, trajectories = _evaluate_all(setups, agents, exp, t_max, n_agents, len(parts))
+    outcomes, trajectories = _evaluate_all(setups, agents, exp, n_agents, len(parts))
     log = jax.tree.map(lambda x: x[:n_agents], sharding.gather(agents.log))
     neurons = sharding.gather(agents.net.count)[:n_agents]
     return GroupResult(log, outcomes, trajectories, neurons)
 
 
-def _evaluate_all(setups, agents, exp, t_max, n_agents, n_conds):
-    """Greedy evaluation of each named controller on the shared poses, for every agent."""
-    poses = jnp.arange(exp.eval_poses)
-    outcomes, trajectories = {}, {}
-    for which in exp.controllers:
-        def one(s, net, prior, record):
-            return jax.vmap(lambda p: evaluate(_with_keys(s), net, prior, p, which, t_max,
-                                               record))(poses)
+def _evaluate_all(setups, agents, exp, n_agents, n_conds):
+    """Greedy evaluation of each named controller on the shared poses, for every agent.
 
-        run_all = jax.jit(jax.vmap(lambda s, n, p: one(s, n, p, False)[0]))
-        out = run_all(setups, agents.net, agents.prior_net)
+    Outcomes are kept for all agents; trajectories only for the first ``trajectory_seeds`` seeds
+    of each condition (they are [t_max] long per pose).
+    """
+    outcomes, trajectories = {}, {}
+    k = min(exp.trajectory_seeds, exp.seeds)
+    rows = np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k) for c in range(n_conds)])
+    pick = lambda t: jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[rows]), sharding.gather(t))  # noqa: E731
+    for which in exp.controllers:
+        out, _ = _eval_batch(setups, agents.net, agents.prior_net, exp.eval_poses, which, False)
         outcomes[which] = jax.tree.map(lambda x: x[:n_agents], sharding.gather(out))
-        k = min(exp.trajectory_seeds, exp.seeds)
         if k:
-            rows = np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k)
-                                   for c in range(n_conds)])
-            pick = lambda t: jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[rows]), t)  # noqa: E731
-            rec = jax.jit(jax.vmap(lambda s, n, p: one(s, n, p, True)[1]))
-            traj, mask = rec(pick(sharding.gather(setups)), pick(sharding.gather(agents.net)),
-                             pick(sharding.gather(agents.prior_net)))
+            _, (traj, mask) = _eval_batch(pick(setups), pick(agents.net), pick(agents.prior_net),
+                                          exp.eval_poses, which, True)
             trajectories[which] = (np.asarray(traj), np.asarray(mask))
     return outcomes, trajectories
 
