@@ -1,0 +1,27 @@
+"""Docking environments of Section IV: gymnax-style pure functions (see ``core``)."""
+
+from qran_jax.envs.core import (
+    FAIL_ALPHA,
+    FAIL_BETA,
+    FAIL_COLLISION,
+    FAIL_LOST,
+    FAIL_NONE,
+    EnvState,
+    auto_reset_step,
+    dynamics_module,
+    grasp_errors,
+    learner_input,
+    polar_state,
+    reset,
+    reset_to,
+    sample_start_pose,
+    start_pose,
+    step,
+)
+from qran_jax.envs.params import DYNAMICS, SENSINGS, EnvParams
+
+__all__ = [
+    "DYNAMICS", "FAIL_ALPHA", "FAIL_BETA", "FAIL_COLLISION", "FAIL_LOST", "FAIL_NONE", "SENSINGS",
+    "EnvParams", "EnvState", "auto_reset_step", "dynamics_module", "grasp_errors",
+    "learner_input", "polar_state", "reset", "reset_to", "sample_start_pose", "start_pose", "step",
+]

@@ -1,0 +1,129 @@
+"""Kinematic PeopleBot: the unicycle of eq. (14) and a slew-rate-limited pan-tilt head.
+
+The dynamics interface shared with ``qran_jax/envs/mjx_dynamics.py`` (SI units, see
+docs/conventions.md)::
+
+    init(params, pose) -> DynState          # pose [5] = (x m, y m, theta rad, pan rad, tilt rad)
+    step(params, dyn, command) -> DynState  # command [4] = (v_trans m/s, v_rot rad/s,
+                                            #                pan_target rad, tilt_target rad)
+    pose(params, dyn) -> [5]                # true (x, y, theta, pan, tilt)
+    camera_pose(params, dyn) -> (pos [3], R [3, 3])   # world-from-camera, MuJoCo camera axes
+
+The base moves along the exact arc of constant (v_trans, v_rot) over one control period, which is
+the solution of eq. (14) written in Cartesian coordinates; the head is a servo that turns toward
+its target at no more than its slew rate and stays inside its range.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+if TYPE_CHECKING:
+    from qran_jax.envs.params import EnvParams
+
+
+class KinematicState(NamedTuple):
+    """State of the kinematic robot.
+
+    Attributes:
+      q: [5] float, (x m, y m, theta rad, pan rad, tilt rad); theta is kept in (-pi, pi].
+    """
+
+    q: jax.Array
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """Wraps an angle in radians to (-pi, pi]."""
+    return jnp.pi - jnp.mod(jnp.pi - a, 2.0 * jnp.pi)
+
+
+def head_limits(params: EnvParams) -> tuple[jax.Array, jax.Array]:
+    """Lower and upper head limits ([2] each: pan, tilt) in radians."""
+    lo = jnp.deg2rad(jnp.stack([params.pan_range_deg[0], params.tilt_range_deg[0]]))
+    hi = jnp.deg2rad(jnp.stack([params.pan_range_deg[1], params.tilt_range_deg[1]]))
+    return lo, hi
+
+
+def init(params: EnvParams, pose: jax.Array) -> KinematicState:
+    """Places the robot at ``pose`` [5] (x m, y m, theta rad, pan rad, tilt rad), head clipped."""
+    pose = jnp.asarray(pose, float)
+    lo, hi = head_limits(params)
+    head = jnp.clip(pose[3:], lo, hi)
+    return KinematicState(jnp.concatenate([pose[:2], wrap_angle(pose[2:3]), head]))
+
+
+def _arc(xy_theta: jax.Array, v: jax.Array, w: jax.Array, dt: jax.Array) -> jax.Array:
+    """Exact unicycle motion over ``dt`` at constant v (m/s) and w (rad/s), eq. (14).
+
+    The chord of the arc has length ``v dt sinc(w dt / 2)`` and points along the mean heading
+    ``theta + w dt / 2``; ``jnp.sinc`` keeps this exact and finite as w -> 0 (a straight line).
+    """
+    x, y, theta = xy_theta[0], xy_theta[1], xy_theta[2]
+    half = 0.5 * w * dt
+    chord = v * dt * jnp.sinc(half / jnp.pi)  # jnp.sinc(z) = sin(pi z) / (pi z)
+    mid = theta + half
+    x_new, y_new = x + chord * jnp.cos(mid), y + chord * jnp.sin(mid)
+    return jnp.stack([x_new, y_new, wrap_angle(theta + 2.0 * half)])
+
+
+def _head(params: EnvParams, head: jax.Array, target: jax.Array) -> jax.Array:
+    """Moves the head [2] (rad) toward ``target`` by at most the slew rate times dt, in range."""
+    rate = jnp.deg2rad(jnp.stack([params.pan_rate_deg_s, params.tilt_rate_deg_s])) * params.dt
+    lo, hi = head_limits(params)
+    return jnp.clip(head + jnp.clip(target - head, -rate, rate), lo, hi)
+
+
+def step(params: EnvParams, dyn: KinematicState, command: jax.Array) -> KinematicState:
+    """Advances one control period ``params.dt`` (s).
+
+    Args:
+      params: the task constants.
+      dyn: the current state.
+      command: [4] (v_trans m/s, v_rot rad/s, pan_target rad, tilt_target rad).
+
+    Returns:
+      The state after ``params.dt`` seconds.
+    """
+    base = _arc(dyn.q[:3], command[0], command[1], params.dt)
+    return KinematicState(jnp.concatenate([base, _head(params, dyn.q[3:], command[2:])]))
+
+
+def pose(params: EnvParams, dyn: KinematicState) -> jax.Array:
+    """The true pose [5] (x m, y m, theta rad, pan rad, tilt rad)."""
+    del params  # the state is the pose
+    return dyn.q
+
+
+def mount_camera_pose(params: EnvParams, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Camera pose for a robot pose ``q`` [5], from the mount geometry.
+
+    The optical centre sits ``cam_forward_m`` ahead of the axle at height ``cam_height_m`` (the
+    small offsets of the optical centre from the pan and tilt axes are neglected). The head pans
+    about the robot's z axis, then tilts (depression) about the panned camera's x axis.
+
+    Returns:
+      pos: [3] world position, m.
+      R: [3, 3] world-from-camera rotation; columns are the camera's x (image right), y (image
+        up) and z (backwards: the camera looks along -z), MuJoCo's convention.
+    """
+    x, y, theta, pan, tilt = q[0], q[1], q[2], q[3], q[4]
+    pos = jnp.stack([
+        x + params.cam_forward_m * jnp.cos(theta),
+        y + params.cam_forward_m * jnp.sin(theta),
+        jnp.asarray(params.cam_height_m, q.dtype),
+    ])
+    yaw = theta + pan
+    cy, sy, ct, st = jnp.cos(yaw), jnp.sin(yaw), jnp.cos(tilt), jnp.sin(tilt)
+    zero = jnp.zeros_like(cy)
+    right = jnp.stack([sy, -cy, zero])
+    up = jnp.stack([st * cy, st * sy, ct])
+    back = jnp.stack([-ct * cy, -ct * sy, st])
+    return pos, jnp.stack([right, up, back], axis=1)
+
+
+def camera_pose(params: EnvParams, dyn: KinematicState) -> tuple[jax.Array, jax.Array]:
+    """World pose of the camera, see ``mount_camera_pose``."""
+    return mount_camera_pose(params, dyn.q)

@@ -1,0 +1,181 @@
+"""Constants of the docking task (paper Section IV): one frozen, validated pytree dataclass.
+
+Every number here, its unit and its source is listed in ``docs/simulation.md``. Numeric fields are
+pytree leaves (so a sweep can ``vmap`` over them); the strings that pick an implementation and the
+integers that set array shapes or loop bounds are static (``meta``), as in ``qran_jax/ran.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from qran_jax.validate import check_choice, check_int, check_range
+
+DYNAMICS = ("kinematic", "mjx")
+SENSINGS = ("ideal", "camera")
+
+_OWN = "EnvParams"
+
+
+def _check_interval(name: str, value: Any, lo: float, hi: float) -> None:
+    """Raises ValueError unless ``value`` is a pair (low < high) inside ``[lo, hi]``."""
+    if not isinstance(value, tuple | list) or len(value) != 2:
+        raise ValueError(f"{_OWN}.{name} = {value!r} must be a pair (low, high)")
+    for end in value:
+        check_range(_OWN, name, end, lo, hi)
+    if all(isinstance(end, int | float) for end in value) and not value[0] < value[1]:
+        raise ValueError(f"{_OWN}.{name} = {value!r} is inverted; allowed: low < high")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvParams:
+    """Docking-task constants. Defaults follow the paper where it gives a number (Section IV,
+    Table I) and the PeopleBot / Canon VC-C4 specifications otherwise (see docs/simulation.md).
+
+    Attributes:
+      dynamics: "kinematic" (the unicycle of eq. (14), this package) or "mjx" (MuJoCo/MJX base).
+      sensing: "ideal" (true alpha, beta; P from the exact camera depression) or "camera"
+        (pinhole projection, blob median, eqs. (16)-(19)).
+      t_max: step limit per episode (Table I); ``t >= t_max`` truncates.
+      camera_width, camera_height: image size in pixels (Section IV-A: 320 x 240).
+      n_can_heights, n_can_angles: can-surface samples (heights x angles on the side facing the
+        camera) standing for its green pixels.
+      n_stripe: samples along the red table-edge stripe.
+      dt: control period in s (derived in docs/simulation.md: ~0.1 s).
+      k_p: translational gain K_P of eq. (15), mm/s per tilt degree (v_trans = K_P * P_hat).
+      start_distance_m: mean start distance from the goal (axle to goal point), m.
+      start_distance_jitter_m: half-width of the uniform jitter on that distance, m.
+      position_angle_range_deg: where the robot starts around the goal, seen from the goal, deg
+        (0 = straight behind on the table normal, positive = robot to the left, +y).
+      heading_offset_range_deg: start heading minus the bearing to the goal point, deg
+        (so alpha starts at minus this value).
+      goal_lateral_tol_m, goal_longitudinal_tol_m: |e_lat|, |e_lon| bounds of the can centre
+        relative to the gripper centre, m (the can between the paddles).
+      goal_heading_tol_deg: |theta| bound at the goal, deg.
+      reward_goal, reward_failure, reward_step: Section IV-C (+1.0, -0.2, -0.001); a time-out
+        gets ``reward_failure`` too.
+      alpha_limit_deg, beta_limit_deg: failure when |alpha_hat| or |beta_hat| exceeds these
+        (Table I: 80, 60); also the learner's normalization bounds.
+      pan_range_deg, tilt_range_deg: head ranges, deg (Section IV-A: [-90, 90], [20, 80]).
+      pan_rate_deg_s, tilt_rate_deg_s: head slew-rate limits, deg/s (VC-C4, approximate).
+      k_pp, k_pt: proportional servo gains of eqs. (18)-(19), deg/px (0.04).
+      k_dp, k_dt: derivative servo gains of eqs. (18)-(19), deg/px per step (0.0015).
+      fov_deg: horizontal field of view, deg (VC-C4 at its widest zoom: 47.5).
+      pixel_noise_px: std of the Gaussian noise on each sample's pixel position, px.
+      dropout_prob: probability that each sample is missed by the colour filter.
+      can_diameter_m, can_height_m: the green can (a 330 ml soda can).
+      table_height_m: table-top height, m.
+      can_to_edge_m: can centre to the table edge (and its red stripe), m.
+      stripe_length_m: length of the red stripe, m, centred at y = 0.
+      gripper_reach_m: gripper centre ahead of the drive axle, m.
+      cam_height_m: camera optical-centre height above the floor, m.
+      front_offset_m: front of the body ahead of the axle, m (collision with the table edge).
+    """
+
+    dynamics: str = "kinematic"
+    sensing: str = "ideal"
+    t_max: int = 1000
+    camera_width: int = 320
+    camera_height: int = 240
+    n_can_heights: int = 5
+    n_can_angles: int = 7
+    n_stripe: int = 32
+    dt: float = 0.1
+    k_p: float = 1.0
+    start_distance_m: float = 2.0
+    start_distance_jitter_m: float = 0.1
+    position_angle_range_deg: tuple[float, float] = (-20.0, 20.0)
+    heading_offset_range_deg: tuple[float, float] = (-10.0, 10.0)
+    goal_lateral_tol_m: float = 0.04
+    goal_longitudinal_tol_m: float = 0.04
+    goal_heading_tol_deg: float = 10.0
+    reward_goal: float = 1.0
+    reward_failure: float = -0.2
+    reward_step: float = -0.001
+    alpha_limit_deg: float = 80.0
+    beta_limit_deg: float = 60.0
+    pan_range_deg: tuple[float, float] = (-90.0, 90.0)
+    tilt_range_deg: tuple[float, float] = (20.0, 80.0)
+    pan_rate_deg_s: float = 90.0
+    tilt_rate_deg_s: float = 70.0
+    k_pp: float = 0.04
+    k_pt: float = 0.04
+    k_dp: float = 0.0015
+    k_dt: float = 0.0015
+    fov_deg: float = 47.5
+    pixel_noise_px: float = 0.5
+    dropout_prob: float = 0.05
+    can_diameter_m: float = 0.066
+    can_height_m: float = 0.122
+    table_height_m: float = 0.72
+    can_to_edge_m: float = 0.06
+    stripe_length_m: float = 1.2
+    gripper_reach_m: float = 0.30
+    cam_height_m: float = 1.15
+    front_offset_m: float = 0.235
+
+    def __post_init__(self) -> None:
+        check_choice(_OWN, "dynamics", self.dynamics, DYNAMICS)
+        check_choice(_OWN, "sensing", self.sensing, SENSINGS)
+        check_int(_OWN, "t_max", self.t_max, 1)
+        for name in ("camera_width", "camera_height", "n_can_heights", "n_can_angles"):
+            check_int(_OWN, name, getattr(self, name), 1)
+        check_int(_OWN, "n_stripe", self.n_stripe, 2)
+        self._check_numbers()
+        _check_interval("position_angle_range_deg", self.position_angle_range_deg, -90.0, 90.0)
+        _check_interval("heading_offset_range_deg", self.heading_offset_range_deg, -90.0, 90.0)
+        _check_interval("pan_range_deg", self.pan_range_deg, -180.0, 180.0)
+        _check_interval("tilt_range_deg", self.tilt_range_deg, -90.0, 90.0)
+
+    def _check_numbers(self) -> None:
+        positive = (
+            "dt", "k_p", "start_distance_m", "goal_lateral_tol_m", "goal_longitudinal_tol_m",
+            "goal_heading_tol_deg", "alpha_limit_deg", "beta_limit_deg", "pan_rate_deg_s",
+            "tilt_rate_deg_s", "can_diameter_m", "can_height_m", "table_height_m",
+            "stripe_length_m", "gripper_reach_m", "cam_height_m", "front_offset_m",
+        )
+        for name in positive:
+            check_range(_OWN, name, getattr(self, name), 0.0, lo_open=True)
+        for name in ("start_distance_jitter_m", "k_pp", "k_pt", "k_dp", "k_dt", "pixel_noise_px",
+                     "can_to_edge_m"):
+            check_range(_OWN, name, getattr(self, name), 0.0)
+        check_range(_OWN, "dropout_prob", self.dropout_prob, 0.0, 1.0, hi_open=True)
+        check_range(_OWN, "fov_deg", self.fov_deg, 0.0, 180.0, lo_open=True, hi_open=True)
+        for name in ("reward_goal", "reward_failure", "reward_step"):
+            check_range(_OWN, name, getattr(self, name))
+
+    @property
+    def can_center_z(self) -> jax.Array:
+        """Height of the can centre above the floor, m (table top + half the can)."""
+        return jnp.asarray(self.table_height_m + 0.5 * self.can_height_m)
+
+    @property
+    def cam_forward_m(self) -> jax.Array:
+        """Camera mount ahead of the axle, m, chosen so the goal is at full tilt (Fig. 2(c)).
+
+        At the goal the gripper centre is on the can, ``gripper_reach_m`` ahead of the axle; the
+        camera, ``cam_height_m - can_center_z`` above the can centre, looks down at the can at
+        exactly ``tilt_range_deg[1]`` (80 deg), so ``P = 80 - a_tilt`` is zero there.
+        """
+        drop = self.cam_height_m - self.can_center_z
+        return self.gripper_reach_m - drop / jnp.tan(jnp.deg2rad(self.tilt_range_deg[1]))
+
+    @property
+    def focal_px(self) -> jax.Array:
+        """Pinhole focal length in pixels from the horizontal FOV (square pixels, so fx = fy)."""
+        return 0.5 * self.camera_width / jnp.tan(0.5 * jnp.deg2rad(self.fov_deg))
+
+
+_META = (
+    "dynamics", "sensing", "t_max", "camera_width", "camera_height", "n_can_heights",
+    "n_can_angles", "n_stripe",
+)
+jax.tree_util.register_dataclass(
+    EnvParams,
+    data_fields=[f.name for f in dataclasses.fields(EnvParams) if f.name not in _META],
+    meta_fields=list(_META),
+)

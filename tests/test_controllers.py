@@ -1,0 +1,52 @@
+"""Prior controllers: the linear controller of eq. (15) and the discrete-action mapping."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qran_jax import controllers
+from qran_jax.controllers import BANG_BANG_ACTIONS, FIVE_ACTIONS, ControllerParams
+
+
+def test_linear_controller_values_and_signs():
+    obs = jnp.array([[30.0, 10.0, 20.0], [0.0, -8.0, 0.0], [5.0, 0.0, -4.0], [60.0, 0.0, 0.0]])
+    np.testing.assert_allclose(controllers.linear(obs), [9.5, -2.0, -1.4, 0.0], rtol=1e-6)
+    # Goal to the left of the heading (alpha > 0): turn left (counter-clockwise, positive).
+    assert float(controllers.linear(jnp.array([10.0, 5.0, 0.0]))) > 0
+    gains = ControllerParams(k_alpha=1.0, k_beta=-2.0)
+    np.testing.assert_allclose(controllers.linear(jnp.array([0.0, 3.0, 1.0]), gains), 1.0)
+
+
+def test_linear_controller_gains_are_traced_under_jit_and_vmap():
+    obs = jnp.array([1.0, 2.0, 3.0])
+    gains = ControllerParams(k_alpha=jnp.array([0.25, 0.5]), k_beta=jnp.array([0.35, 0.0]))
+    out = jax.jit(jax.vmap(controllers.linear, in_axes=(None, 0)))(obs, gains)
+    np.testing.assert_allclose(out, [0.25 * 2 + 0.35 * 3, 1.0], rtol=1e-6)
+
+
+def test_controller_params_validation():
+    with pytest.raises(ValueError, match="ControllerParams.k_alpha"):
+        ControllerParams(k_alpha=float("nan"))
+
+
+@pytest.mark.parametrize("v_rot, index", [
+    (3.0, 1), (-0.1, 0), (0.0, 0), (1e-6, 1), (-100.0, 0), (100.0, 1),
+])
+def test_to_discrete_bang_bang(v_rot, index):
+    assert int(controllers.to_discrete(v_rot, BANG_BANG_ACTIONS)) == index
+
+
+@pytest.mark.parametrize("v_rot, index", [
+    (-6.0, 0),  # tie between -8 and -4: the lower index
+    (-5.9, 1), (2.0, 2), (2.1, 3), (3.0, 3), (6.0, 3), (6.1, 4), (100.0, 4), (-0.5, 2),
+])
+def test_to_discrete_five_actions_nearest_with_ties_low(v_rot, index):
+    assert int(controllers.to_discrete(v_rot, FIVE_ACTIONS)) == index
+
+
+def test_to_discrete_batches_and_returns_int32():
+    v = jnp.array([[-9.0, 9.0], [0.5, -0.5]])
+    idx = jax.jit(controllers.to_discrete)(v, jnp.asarray(FIVE_ACTIONS))
+    assert idx.dtype == jnp.int32 and idx.shape == (2, 2)
+    np.testing.assert_array_equal(idx, [[0, 4], [2, 2]])
