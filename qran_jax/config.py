@@ -36,9 +36,15 @@ SECTIONS: dict[str, type] = {
     "supervised_ran": ran.RANConfig,
 }
 SWEEPABLE = ("env", "ran", "qlearning", "supervised", "supervised_ran")
-# Section defaults that differ from the dataclass defaults: the supervised controller maps
-# (alpha, beta) to v_rot, so its network has two inputs.
-SECTION_DEFAULTS: dict[str, dict[str, Any]] = {"supervised_ran": {"input_dim": 2}}
+# Section defaults that differ from the dataclass defaults. The supervised controller maps
+# (alpha, beta) to v_rot, so its network has two inputs; the paper gives no parameters for it
+# (Table I is the Q-RAN's), so it uses those of an ordinary supervised RAN fit: a finer error
+# threshold (0.05 of the 8 deg/s output scale), finer novelty scales, a smaller LMS rate and a
+# slower decay over its few thousand samples (docs/paper-notes.md).
+SECTION_DEFAULTS: dict[str, dict[str, Any]] = {
+    "supervised_ran": {"input_dim": 2, "err_threshold": 0.05, "d_max": 0.5, "d_min": 0.02,
+                       "eta0": 0.05, "tau": 500.0},
+}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,6 +14,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from qran_jax import ran
 from qran_jax.validate import check_range
 
 BANG_BANG_ACTIONS = (-8.0, 8.0)  # deg/s, the paper's action set (Section IV-C)
@@ -81,3 +82,25 @@ def to_discrete(v_rot: jax.Array, actions: jax.Array | tuple[float, ...]) -> jax
     actions = jnp.asarray(actions, jnp.float32)
     dist = jnp.abs(jnp.asarray(v_rot, jnp.float32)[..., None] - actions)
     return jnp.argmin(dist, axis=-1).astype(jnp.int32)  # argmin returns the first minimum
+
+
+def supervised_ran(
+    config: ran.RANConfig, net: ran.RANState, obs: jax.Array, env_params, output_scale: float
+) -> jax.Array:
+    """The supervised RAN controller of the layered architecture (Section V-B).
+
+    A RAN trained offline on (alpha, beta) -> v_rot pairs recorded under the linear controller
+    maps the normalized (alpha, beta) straight to a rotational velocity.
+
+    Args:
+      config, net: the trained network (two inputs, one output).
+      obs: [3] (P_hat, alpha_hat, beta_hat), deg.
+      env_params: the task's ``EnvParams`` (for the input normalization).
+      output_scale: deg/s per unit of network output (the targets were v_rot / output_scale).
+
+    Returns:
+      Rotational velocity, deg/s.
+    """
+    from qran_jax.envs import learner_input
+
+    return output_scale * ran.predict(config, net, learner_input(obs, env_params))

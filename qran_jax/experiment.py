@@ -84,7 +84,7 @@ class SupervisedConfig:
     """
 
     demo_steps: int = 3000
-    epochs: int = 2
+    epochs: int = 3
     output_scale: float = 8.0
 
     def __post_init__(self) -> None:
