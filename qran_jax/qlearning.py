@@ -10,12 +10,10 @@ engine vmaps them over seeds.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from qran_jax import ran
 from qran_jax.validate import check_choice, check_range
@@ -88,11 +86,7 @@ class LearnInfo(NamedTuple):
 
 def exploration_rate(config: QConfig, n: jax.Array) -> jax.Array:
     """Epsilon after ``n`` ticks of its schedule (eq. 11)."""
-    if config.epsilon_decay == "exponential":
-        return optax.exponential_decay(config.epsilon0, config.epsilon_tau, math.exp(-1.0))(n)
-    if config.epsilon_decay == "literal":
-        return jnp.where(n > 0, config.epsilon0 * math.exp(-1.0 / config.epsilon_tau), config.epsilon0)
-    return optax.constant_schedule(config.epsilon0)(n)
+    return ran.decayed_rate(config.epsilon_decay, config.epsilon0, config.epsilon_tau, n)
 
 
 def action_features(config: QConfig) -> jax.Array:

@@ -195,13 +195,29 @@ def novelty_distance(config: RANConfig, n: jax.Array) -> jax.Array:
     return schedule(n)
 
 
+def decayed_rate(mode: str, value0: jax.Array, tau: float, n: jax.Array) -> jax.Array:
+    """A rate of eq. (11) after ``n`` ticks, as an optax schedule.
+
+    Args:
+      mode: "constant" (``value0``), "literal" (eq. 11 as printed: ``value0 e^{-1/tau}`` from the
+        first tick on) or "exponential" (``value0 e^{-n/tau}``).
+      value0: the initial value (eta_0 or epsilon_0).
+      tau: decay constant, in ticks.
+      n: ticks so far.
+    """
+    if mode == "exponential":
+        return optax.exponential_decay(value0, tau, math.exp(-1.0))(n)
+    if mode == "literal":
+        return jnp.where(n > 0, value0 * math.exp(-1.0 / tau), value0)
+    return optax.constant_schedule(value0)(n)
+
+
+_ETA_MODE = {"canonical": "constant", "literal": "literal", "exponential": "exponential"}
+
+
 def learning_rate(config: RANConfig, n: jax.Array) -> jax.Array:
-    """LMS learning rate eta after ``n`` decay ticks (eq. 11)."""
-    if config.decay == "exponential":
-        return optax.exponential_decay(config.eta0, config.tau, math.exp(-1.0))(n)
-    if config.decay == "literal":
-        return jnp.where(n > 0, config.eta0 * math.exp(-1.0 / config.tau), config.eta0)
-    return optax.constant_schedule(config.eta0)(n)
+    """LMS learning rate eta after ``n`` decay ticks (eq. 11); constant in the canonical mode."""
+    return decayed_rate(_ETA_MODE[config.decay], config.eta0, config.tau, n)
 
 
 def init(config: RANConfig) -> RANState:

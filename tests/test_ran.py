@@ -7,7 +7,6 @@ arrays, not padded buffers) that the JAX implementation must follow decision for
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import jax
