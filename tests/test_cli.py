@@ -1,0 +1,74 @@
+"""The qran command line: help, version, errors as one line with status 2, atomic outputs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qran_jax import __version__, cli
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICK = str(ROOT / "configs" / "quickstart.toml")
+TINY = ["--seeds", "2", "--set", "experiment.train_episodes=1", "--set", "experiment.eval_poses=2",
+        "--set", "env.sensing=ideal", "--set", "ran.capacity=32", "--quiet"]
+
+
+def qran(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "qran_jax.cli", *args], capture_output=True,
+                          text=True, timeout=300, cwd=ROOT)
+
+
+def test_version_and_help():
+    assert qran("--version").stdout.strip() == f"qran_jax {__version__}"
+    out = qran("--help").stdout
+    assert "run" in out and "demo" in out
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--set", "ran.eta_0=0.1"], "unknown key [ran] eta_0 (did you mean 'eta0'?)"),
+    (["--set", "ran.basis=cubic"], "allowed: gaussian, quadratic"),
+    (["--set", "qlearning.gamma=2"], "allowed: [0, 1]"),
+    (["--set", "env.dt=-0.1"], "EnvParams.dt"),
+])
+def test_bad_input_is_one_line_and_status_2(tmp_path, args, message):
+    proc = qran("run", QUICK, *args, "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_missing_config_file(tmp_path):
+    proc = qran("run", str(tmp_path / "absent.toml"))
+    assert proc.returncode == 2 and "not found" in proc.stderr
+
+
+def test_run_writes_outputs_and_refuses_to_overwrite(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli.main(["run", QUICK, *TINY, "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "metrics.npz", "summary.json"]
+    config = json.loads((out / "config.json").read_text())
+    assert config["experiment"]["seeds"] == 2 and config["env"]["sensing"] == "ideal"
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary[0]["eval"]) == {"linear", "qran"}
+    metrics = np.load(out / "metrics.npz")
+    assert metrics["train_success"].shape == (1, 2, 1)
+    assert metrics["eval_linear_steps"].shape == (1, 2, 2)
+    assert "success" in capsys.readouterr().out
+
+    before = (out / "summary.json").read_text()
+    assert cli.main(["run", QUICK, *TINY, "--out", str(out)]) == 2
+    assert "exists; pass --force" in capsys.readouterr().err
+    assert (out / "summary.json").read_text() == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp dirs left
+
+
+def test_demo_ran(capsys):
+    assert cli.main(["demo", "ran", "--samples", "500", "--epochs", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "neurons" in out and "NRMSE" in out
