@@ -48,8 +48,12 @@ def _run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
+    import jax
+
     from qran_jax import config as cfg_mod
-    from qran_jax import experiment, results
+    from qran_jax import experiment, results, sharding
+
+    sharding.maybe_initialize_distributed()
 
     overrides = list(args.set or [])
     if args.seeds is not None:
@@ -59,6 +63,8 @@ def _run(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise UsageError(f"output directory {out} exists; pass --force to replace it")
     res = experiment.run(config, progress=not args.quiet)
+    if jax.process_index() != 0:  # every host computed the gathered results; one writes them
+        return 0
     summary = results.write_run(out, config.to_dict(), res, force=args.force,
                                 extra={"versions": _versions()})
     print(results.console_table(summary))
