@@ -1,0 +1,263 @@
+"""Benchmark of the experiment engine: agent steps per second (environment + Q-RAN learner).
+
+Each configuration (dynamics, sensing, batch) runs in its own subprocess: the agents are built
+from ``configs/quickstart.toml`` (plus ``--set`` overrides) with ``experiment.make_setups``, placed
+like ``run_group`` does (padded and sharded over the devices), initialized with ``_init_batch``,
+then trained with the engine's compiled ``_chunk_batch``: one warm-up chunk, then ``--chunks``
+timed chunks of ``--chunk-steps`` agent steps, each ending with ``block_until_ready``. Agent
+steps per second = batch * chunk_steps / chunk time (best and median over the chunks). The
+compile time of ``_chunk_batch`` is measured apart (``lower().compile()``).
+
+``train_episodes`` is set above what any agent can finish, so no agent freezes during the
+benchmark: steps per agent / 50 + 2 (an episode from ~2 m takes ~440-500 steps under the linear
+prior, and failing takes > 50: alpha drifts at most 0.8 deg per step toward its 80 deg bound).
+It is kept that small because the engine writes and selects the [train_episodes] log buffers on
+every step (4000 episodes cost ~30% on CPU). The JSON records the most episodes any agent
+finished (``max_episodes_done``) and ``frozen_agents`` (must be 0).
+
+Peak memory: on GPU/TPU the device's ``memory_stats()['peak_bytes_in_use']`` of the subprocess;
+on CPU (no memory_stats) the subprocess's peak resident set ``ru_maxrss`` (Python, JAX, the
+compiler and the buffers together), with its growth from before ``make_setups``. The JSON's
+``memory_source`` says which.
+
+Beside it: ``experiments/baseline_numpy.py``, the same learner in sequential NumPy (MuJoCo C
+for mjx dynamics), batch 1, ideal sensing. Speedup = best engine agent-steps/s over the
+baseline's of the same dynamics (camera rows compare with the ideal-sensing baseline).
+
+Usage:
+  python experiments/bench_engine.py --quick
+  python experiments/bench_engine.py --batches 1,16,256,4096 --mjx-batches 1,16,256
+  python experiments/bench_engine.py --batches 1,256,4096,65536 --out PATH.json   # on a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_envs import REPO, device_info  # noqa: E402
+
+DEFAULT_OUT = REPO / "experiments" / "results" / "bench_engine.json"
+CONFIG = REPO / "configs" / "quickstart.toml"
+
+
+def _rss_bytes() -> int:
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return r if sys.platform == "darwin" else r * 1024  # Linux reports KiB
+
+
+def build_agents(dynamics: str, sensing: str, batch: int, n_ep: int, overrides: list[str]):
+    """(setups, agents, needs_sup) for ``batch`` agents of the quickstart config, on device."""
+    import jax
+
+    from qran_jax import config, experiment, sharding
+
+    sets = [f"env.dynamics={dynamics}", f"env.sensing={sensing}", f"experiment.seeds={batch}",
+            f"experiment.train_episodes={n_ep}", *overrides]
+    cfg = config.load(CONFIG, sets)
+    parts = [experiment._condition_parts(cfg)]
+    setups = experiment.make_setups(parts, batch, cfg.experiment.root_seed)
+    setups = sharding.shard(sharding.pad(setups, sharding.padded_size(batch)),
+                            sharding.seed_mesh())
+    needs_sup = cfg.qlearning.prior == "ran" or "ran" in cfg.experiment.controllers
+    agents = jax.block_until_ready(experiment._init_batch(setups, n_ep, needs_sup))
+    return setups, agents, needs_sup
+
+
+def child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int,
+          overrides: list[str]) -> dict:
+    """Measures one configuration in this process (see the module docstring)."""
+    import jax
+
+    from qran_jax import experiment
+
+    dev = jax.devices()[0]
+    stats = dev.memory_stats() if hasattr(dev, "memory_stats") else None
+    use_dev = bool(stats) and "peak_bytes_in_use" in stats
+    rss0 = _rss_bytes()
+    n_ep = (chunks + 1) * chunk_steps // 50 + 2
+    t0 = time.perf_counter()
+    setups, agents, _ = build_agents(dynamics, sensing, batch, n_ep, overrides)
+    init_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    compiled = experiment._chunk_batch.lower(
+        setups, agents, n_steps=chunk_steps, n_episodes=n_ep).compile()
+    compile_s = time.perf_counter() - t0
+    times = []
+    for i in range(chunks + 1):  # the first chunk is the warm-up
+        t0 = time.perf_counter()
+        agents = jax.block_until_ready(compiled(setups, agents))
+        if i:
+            times.append(time.perf_counter() - t0)
+    row = dict(impl="engine", dynamics=dynamics, sensing=sensing, batch=batch,
+               chunk_steps=chunk_steps, compile_s=compile_s, init_s_incl_compile=init_s,
+               **_timing(times, batch * chunk_steps), **_episodes(agents, batch, n_ep))
+    if use_dev:
+        return dict(row, peak_mem_bytes=int(dev.memory_stats()["peak_bytes_in_use"]),
+                    rss_growth_bytes=None,
+                    memory_source="device memory_stats()['peak_bytes_in_use']")
+    return dict(row, peak_mem_bytes=_rss_bytes(), rss_growth_bytes=_rss_bytes() - rss0,
+                memory_source="process ru_maxrss (peak resident set of the subprocess)")
+
+
+def _timing(times: list[float], agent_steps: int) -> dict:
+    best, med = min(times), statistics.median(times)
+    return dict(timed_chunks=len(times), times_s=times, best_s=best, median_s=med,
+                agent_steps_per_s_best=agent_steps / best,
+                agent_steps_per_s_median=agent_steps / med)
+
+
+def _episodes(agents, batch: int, n_ep: int) -> dict:
+    """Episode and network counters of the first ``batch`` agents (padding excluded)."""
+    import numpy as np
+
+    episodes = np.asarray(agents.episode)[:batch]
+    return dict(train_episodes=n_ep, max_episodes_done=int(episodes.max()),
+                frozen_agents=int((episodes >= n_ep).sum()),
+                mean_episodes_done=float(episodes.mean()),
+                mean_neurons=float(np.asarray(agents.net.count)[:batch].mean()),
+                steps_per_agent=int(np.asarray(agents.steps)[:batch].max()))
+
+
+def run_child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int,
+              overrides: list[str]) -> dict:
+    """Runs ``child`` in a fresh interpreter (clean peak memory) and returns its row."""
+    cmd = [sys.executable, __file__, "--_child", dynamics, sensing, str(batch), str(chunk_steps),
+           str(chunks)] + [f"--set={s}" for s in overrides]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    if res.returncode != 0:
+        sys.stderr.write(res.stderr[-4000:])
+        raise SystemExit(f"{dynamics}/{sensing} batch {batch} failed")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def baseline_row(dynamics: str, steps: int, seed: int = 0) -> dict:
+    """The sequential NumPy learner (``baseline_numpy.train``), batch 1, ideal sensing."""
+    import baseline_numpy
+
+    s = baseline_numpy.train(steps, seed, dynamics)
+    return dict(impl="numpy-seq", dynamics=dynamics, sensing="ideal", batch=1, chunk_steps=steps,
+                timed_chunks=1, best_s=s.seconds, median_s=s.seconds,
+                agent_steps_per_s_best=steps / s.seconds,
+                agent_steps_per_s_median=steps / s.seconds, compile_s=None,
+                peak_mem_bytes=None, mean_neurons=float(s.neurons),
+                mean_episodes_done=float(s.episodes), steps_per_agent=steps)
+
+
+def _fmt_bytes(n: int | None) -> str:
+    if n is None:
+        return "-"
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if abs(n) < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return str(n)
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown table; speedup is over the NumPy baseline of the same dynamics."""
+    base = {r["dynamics"]: r["agent_steps_per_s_best"] for r in rows if r["impl"] == "numpy-seq"}
+    lines = ["| impl | dynamics | sensing | batch | agent-steps/s (best) | (median) | speedup vs "
+             "numpy-seq | compile s | peak mem | neurons (mean) |", "|" + "---|" * 10]
+    for r in rows:
+        b = base.get(r["dynamics"])
+        r["speedup_vs_numpy_seq"] = r["agent_steps_per_s_best"] / b if b else None
+        sp = "-" if b is None else f"{r['speedup_vs_numpy_seq']:,.1f}x"
+        comp = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
+        lines.append(
+            f"| {r['impl']} | {r['dynamics']} | {r['sensing']} | {r['batch']} "
+            f"| {r['agent_steps_per_s_best']:,.0f} | {r['agent_steps_per_s_median']:,.0f} | {sp} "
+            f"| {comp} | {_fmt_bytes(r['peak_mem_bytes'])} | {r['mean_neurons']:.1f} |")
+    return "\n".join(lines)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small sizes (< 2 min on a 2-core CPU)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON output path")
+    p.add_argument("--batches", default=None, help="comma list (default 1,16,256,4096; quick 1,64)")
+    p.add_argument("--mjx-batches", default=None, help="for mjx (default: --batches; quick 1,16)")
+    p.add_argument("--camera-batches", default=None,
+                   help="for kinematic+camera (default: --batches; quick 1,64)")
+    p.add_argument("--chunk-steps", type=int, default=None, help="agent steps per chunk (1000; "
+                   "quick 200)")
+    p.add_argument("--mjx-chunk-steps", type=int, default=None, help="(default --chunk-steps; "
+                   "quick 50)")
+    p.add_argument("--chunks", type=int, default=None, help="timed chunks after a warm-up (3; "
+                   "quick 2)")
+    p.add_argument("--baseline-steps", type=int, default=None, help="NumPy agent steps (default: "
+                   "the engine's steps per agent, (chunks + 1) * chunk_steps)")
+    p.add_argument("--configs", default="kinematic:ideal,kinematic:camera,mjx:ideal",
+                   help="comma list of dynamics:sensing")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="config override (repeatable), as `qran run --set`")
+    p.add_argument("--_child", nargs=5, help=argparse.SUPPRESS)
+    return p.parse_args(argv)
+
+
+def plan(a: argparse.Namespace) -> list[tuple[str, str, int, int]]:
+    """(dynamics, sensing, batch, chunk_steps) of every engine configuration."""
+    ints = lambda s: [int(v) for v in s.split(",")]  # noqa: E731
+    batches = ints(a.batches or ("1,64" if a.quick else "1,16,256,4096"))
+    chunk = a.chunk_steps or (200 if a.quick else 1000)
+    by_dyn = {
+        ("mjx", "ideal"): (ints(a.mjx_batches or ("1,16" if a.quick else a.batches or
+                                                   "1,16,256,4096")),
+                           a.mjx_chunk_steps or (50 if a.quick else chunk)),
+        ("kinematic", "camera"): (ints(a.camera_batches) if a.camera_batches else batches, chunk),
+    }
+    out = []
+    for item in a.configs.split(","):
+        dyn, sensing = item.split(":")
+        bs, steps = by_dyn.get((dyn, sensing), (batches, chunk))
+        out += [(dyn, sensing, b, steps) for b in bs]
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    a = parse_args(argv)
+    if a._child:
+        dyn, sensing, batch, steps, chunks = a._child
+        print(json.dumps(child(dyn, sensing, int(batch), int(steps), int(chunks), a.set)))
+        return
+    chunks = a.chunks or (2 if a.quick else 3)
+    info = device_info()
+    print(f"device: {info['device_kind']} ({info['platform']}, {info['cpu_model']}), jax "
+          f"{info['jax_version']}, {info['cpu_count']} CPUs (load average "
+          f"{info['loadavg_1_5_15_at_start'][0]:.2f})", flush=True)
+    configs = plan(a)
+    rows = []
+    for dyn in dict.fromkeys(d for d, *_ in configs):
+        steps = a.baseline_steps or max((chunks + 1) * s for d, _, _, s in configs if d == dyn)
+        rows.append(baseline_row(dyn, steps))
+        print(f"  numpy-seq {dyn:9s} ideal  batch      1: "
+              f"{rows[-1]['agent_steps_per_s_best']:12,.0f} agent-steps/s", flush=True)
+    for dyn, sensing, batch, steps in configs:
+        rows.append(run_child(dyn, sensing, batch, steps, chunks, a.set))
+        r = rows[-1]
+        print(f"  engine    {dyn:9s} {sensing:6s} batch {batch:6d}: "
+              f"{r['agent_steps_per_s_best']:12,.0f} agent-steps/s (best), compile "
+              f"{r['compile_s']:.1f} s, peak {_fmt_bytes(r['peak_mem_bytes'])}, frozen "
+              f"{r['frozen_agents']}", flush=True)
+    print("\n" + table(rows))
+    print(f"\npeak memory: {rows[-1]['memory_source']}")
+    print(f"load average at end: {os.getloadavg()[0]:.2f} (other processes share the CPUs)")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(dict(
+        benchmark="bench_engine", created=time.strftime("%Y-%m-%dT%H:%M:%S%z"), device=info,
+        quick=a.quick, argv=sys.argv[1:], config=str(CONFIG.relative_to(REPO)), overrides=a.set,
+        chunks=chunks, loadavg_1_5_15_at_end=list(os.getloadavg()), results=rows),
+        indent=2) + "\n")
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
