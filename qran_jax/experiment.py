@@ -305,7 +305,6 @@ class GroupResult(NamedTuple):
     log: EpisodeLog
     outcomes: dict[str, Outcome]
     trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
-    final_neurons: np.ndarray
 
 
 def _stack(trees: list) -> Any:
@@ -390,8 +389,7 @@ def run_group(parts: list, exp: ExperimentConfig, progress: Callable[[int, int],
                      int(np.asarray(agents.steps)[:n_agents].sum()))
     outcomes, trajectories = _evaluate_all(setups, agents, exp, n_agents, len(parts))
     log = jax.tree.map(lambda x: x[:n_agents], sharding.gather(agents.log))
-    neurons = sharding.gather(agents.net.count)[:n_agents]
-    return GroupResult(log, outcomes, trajectories, neurons)
+    return GroupResult(log, outcomes, trajectories)
 
 
 def _evaluate_all(setups, agents, exp, n_agents, n_conds):
