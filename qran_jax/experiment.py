@@ -291,8 +291,13 @@ def evaluate(setup: Setup, net, prior_net, pose_id: jax.Array, which: str, t_max
 
     init = (obs, state, jnp.zeros((), bool),
             Outcome(jnp.zeros((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)))
-    (_, _, _, out), traj = jax.lax.scan(body, init, jnp.arange(t_max))
-    return out, traj
+    if record:
+        (_, _, _, out), traj = jax.lax.scan(body, init, jnp.arange(t_max))
+        return out, traj
+    # Outcomes only: stop when the episode ends (while it runs, its step count is the time t).
+    _, _, _, out = jax.lax.while_loop(lambda c: ~c[2] & (c[3].steps < t_max),
+                                      lambda c: body(c, c[3].steps)[0], init)
+    return out, None
 
 
 # ----------------------------------------------------------------------------------------------
