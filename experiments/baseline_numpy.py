@@ -40,7 +40,8 @@ from typing import NamedTuple
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_envs import REPO, NumpyDocking, device_info, linear_policy  # noqa: E402
+from bench_envs import NumpyDocking, linear_policy  # noqa: E402
+from benchutil import REPO, device_info  # noqa: E402
 
 DEFAULT_OUT = REPO / "experiments" / "results" / "baseline_numpy.json"
 

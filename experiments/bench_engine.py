@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -43,15 +42,10 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_envs import REPO, device_info  # noqa: E402
+from benchutil import REPO, device_info, fmt_bytes, rss_bytes  # noqa: E402
 
 DEFAULT_OUT = REPO / "experiments" / "results" / "bench_engine.json"
 CONFIG = REPO / "configs" / "quickstart.toml"
-
-
-def _rss_bytes() -> int:
-    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return r if sys.platform == "darwin" else r * 1024  # Linux reports KiB
 
 
 def build_agents(dynamics: str, sensing: str, batch: int, n_ep: int, overrides: list[str]):
@@ -82,7 +76,7 @@ def child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int
     dev = jax.devices()[0]
     stats = dev.memory_stats() if hasattr(dev, "memory_stats") else None
     use_dev = bool(stats) and "peak_bytes_in_use" in stats
-    rss0 = _rss_bytes()
+    rss0 = rss_bytes()
     n_ep = (chunks + 1) * chunk_steps // 50 + 2
     t0 = time.perf_counter()
     setups, agents, _ = build_agents(dynamics, sensing, batch, n_ep, overrides)
@@ -104,7 +98,7 @@ def child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int
         return dict(row, peak_mem_bytes=int(dev.memory_stats()["peak_bytes_in_use"]),
                     rss_growth_bytes=None,
                     memory_source="device memory_stats()['peak_bytes_in_use']")
-    return dict(row, peak_mem_bytes=_rss_bytes(), rss_growth_bytes=_rss_bytes() - rss0,
+    return dict(row, peak_mem_bytes=rss_bytes(), rss_growth_bytes=rss_bytes() - rss0,
                 memory_source="process ru_maxrss (peak resident set of the subprocess)")
 
 
@@ -152,16 +146,6 @@ def baseline_row(dynamics: str, steps: int, seed: int = 0) -> dict:
                 mean_episodes_done=float(s.episodes), steps_per_agent=steps)
 
 
-def _fmt_bytes(n: int | None) -> str:
-    if n is None:
-        return "-"
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if abs(n) < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return str(n)
-
-
 def table(rows: list[dict]) -> str:
     """Markdown table; speedup is over the NumPy baseline of the same dynamics."""
     base = {r["dynamics"]: r["agent_steps_per_s_best"] for r in rows if r["impl"] == "numpy-seq"}
@@ -175,7 +159,7 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['impl']} | {r['dynamics']} | {r['sensing']} | {r['batch']} "
             f"| {r['agent_steps_per_s_best']:,.0f} | {r['agent_steps_per_s_median']:,.0f} | {sp} "
-            f"| {comp} | {_fmt_bytes(r['peak_mem_bytes'])} | {r['mean_neurons']:.1f} |")
+            f"| {comp} | {fmt_bytes(r['peak_mem_bytes'])} | {r['mean_neurons']:.1f} |")
     return "\n".join(lines)
 
 
@@ -245,7 +229,7 @@ def main(argv: list[str] | None = None) -> None:
         r = rows[-1]
         print(f"  engine    {dyn:9s} {sensing:6s} batch {batch:6d}: "
               f"{r['agent_steps_per_s_best']:12,.0f} agent-steps/s (best), compile "
-              f"{r['compile_s']:.1f} s, peak {_fmt_bytes(r['peak_mem_bytes'])}, frozen "
+              f"{r['compile_s']:.1f} s, peak {fmt_bytes(r['peak_mem_bytes'])}, frozen "
               f"{r['frozen_agents']}", flush=True)
     print("\n" + table(rows))
     print(f"\npeak memory: {rows[-1]['memory_source']}")

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -38,8 +37,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchutil import REPO, device_info  # noqa: E402
 DEFAULT_OUT = REPO / "experiments" / "results" / "bench_envs.json"
 K_ALPHA, K_BETA = 0.25, 0.35  # eq. (15), as qran_jax.controllers.ControllerParams
 
@@ -370,20 +369,6 @@ def jax_jit_step(params):
 
 # ----------------------------------------------------------------------------------------------
 # Reporting
-
-
-def device_info() -> dict:
-    """Device, platform, versions and host load, for the JSON."""
-    import jax
-
-    dev = jax.devices()[0]
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
-                if line.startswith("model name")), platform.processor()) if \
-        os.path.exists("/proc/cpuinfo") else platform.processor()
-    return dict(platform=dev.platform, device_kind=dev.device_kind,
-                device_count=jax.device_count(), jax_version=jax.__version__,
-                cpu_model=cpu, cpu_count=os.cpu_count(), python=platform.python_version(),
-                host=platform.node(), loadavg_1_5_15_at_start=list(os.getloadavg()))
 
 
 def add_speedups(rows: list[dict]) -> None:

@@ -24,15 +24,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import resource
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchutil import REPO, device_info, fmt_bytes, rss_bytes  # noqa: E402
+
 DEFAULT_OUT = REPO / "experiments" / "results" / "bench_ran.json"
 
 # Hyperparameters: Table I except eta0 / d_min / tau / err_threshold, which on this 3-D noisy
@@ -40,11 +40,6 @@ DEFAULT_OUT = REPO / "experiments" / "results" / "bench_ran.json"
 # see tests/test_ran.py). The cost of an update does not depend on them: every update touches all
 # `capacity` padded slots whatever `count` is.
 HPARAMS = dict(input_dim=3, eta0=0.05, tau=100.0, d_min=0.1, d_max=0.7, err_threshold=0.15)
-
-
-def _rss_bytes() -> int:
-    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return r if sys.platform == "darwin" else r * 1024  # Linux reports KiB
 
 
 def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: float) -> dict:
@@ -83,7 +78,7 @@ def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: fl
 
     state0 = jax.block_until_ready(state0)
     state_bytes = sum(a.nbytes for a in jax.tree.leaves(state0))
-    mem0 = dev.memory_stats()["bytes_in_use"] if use_device_mem else _rss_bytes()
+    mem0 = dev.memory_stats()["bytes_in_use"] if use_device_mem else rss_bytes()
 
     t0 = time.perf_counter()
     compiled = jax.jit(run).lower(state0, xs_d, ys_d).compile()
@@ -102,7 +97,7 @@ def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: fl
         peak = dev.memory_stats()["peak_bytes_in_use"] - mem0
         source = "device memory_stats()['peak_bytes_in_use'] minus bytes_in_use before compile"
     else:
-        peak = _rss_bytes() - mem0
+        peak = rss_bytes() - mem0
         source = "resource.getrusage(RUSAGE_SELF).ru_maxrss growth from before compile (process RSS)"
     updates = batch * samples
     counts = np.asarray(out.count).reshape(-1)
@@ -125,30 +120,6 @@ def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: fl
     )
 
 
-def _device_info() -> dict:
-    import jax
-
-    dev = jax.devices()[0]
-    return dict(
-        platform=dev.platform,
-        device_kind=dev.device_kind,
-        device_count=jax.device_count(),
-        jax_version=jax.__version__,
-        host=platform.node(),
-        cpu_count=os.cpu_count(),
-        python=platform.python_version(),
-        loadavg_1_5_15_at_start=list(os.getloadavg()),
-    )
-
-
-def _fmt_bytes(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if abs(n) < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return str(n)
-
-
 def table(rows: list[dict]) -> str:
     head = (
         "| capacity | batch | updates/s (best) | updates/s (median) | us / scan step (best) "
@@ -160,7 +131,7 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['capacity']} | {r['batch']} | {r['updates_per_s_best']:,.0f} "
             f"| {r['updates_per_s_median']:,.0f} | {step_us:,.1f} | {r['compile_s']:.2f} "
-            f"| {_fmt_bytes(r['peak_mem_bytes'])} | {_fmt_bytes(r['state_bytes'])} |"
+            f"| {fmt_bytes(r['peak_mem_bytes'])} | {fmt_bytes(r['state_bytes'])} |"
         )
     return "\n".join(lines)
 
@@ -186,7 +157,7 @@ def main(argv: list[str] | None = None) -> None:
 
     samples = args.samples or (200 if args.quick else 2000)
     repeats = args.repeats or (2 if args.quick else 5)
-    info = _device_info()
+    info = device_info()
     print(f"device: {info['device_kind']} ({info['platform']}), jax {info['jax_version']}, "
           f"{info['cpu_count']} CPUs (load average {info['loadavg_1_5_15_at_start'][0]:.2f}); "
           f"stream {samples} samples, {repeats} repeats", flush=True)
@@ -202,7 +173,7 @@ def main(argv: list[str] | None = None) -> None:
             row = json.loads(res.stdout.strip().splitlines()[-1])
             rows.append(row)
             print(f"  capacity {cap:5d} batch {batch:4d}: {row['updates_per_s_best']:12,.0f} "
-                  f"updates/s (best), peak {_fmt_bytes(row['peak_mem_bytes'])}", flush=True)
+                  f"updates/s (best), peak {fmt_bytes(row['peak_mem_bytes'])}", flush=True)
     print()
     print(table(rows))
     print(f"\npeak memory: {rows[0]['memory_source']}")
