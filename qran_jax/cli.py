@@ -71,7 +71,19 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {out}/config.json, metrics.npz, summary.json")
     if args.json:
         print(json.dumps(summary))
-    return 0
+    return _report_divergence(summary, out)
+
+
+def _report_divergence(summary: list[dict], out) -> int:
+    """Exit status 3 with one line if any seed's Q-values became non-finite, else 0."""
+    bad = [(c["condition"], c["train"].get("diverged_fraction") or 0.0) for c in summary]
+    bad = [(c, f) for c, f in bad if f > 0]
+    if not bad:
+        return 0
+    where = ", ".join(f"condition {c}: {100 * f:.0f}% of seeds" for c, f in bad)
+    print(f"qran: error: Q-values became non-finite during training ({where}); the results are "
+          f"in {out}, with train_diverged marking those seeds", file=sys.stderr)
+    return 3
 
 
 def _versions() -> dict[str, str]:

@@ -63,6 +63,17 @@ def _train_summary(log) -> dict[str, Any]:
     }
 
 
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by None (JSON has no NaN or Infinity)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
 def summarize(results: Results) -> list[dict[str, Any]]:
     """One summary dict per condition (the content of summary.json)."""
     out = []
@@ -74,7 +85,7 @@ def summarize(results: Results) -> list[dict[str, Any]]:
                      for name, o in results.eval.items()},
             "train": _train_summary(type(results.train)(*(f[c] for f in results.train))),
         })
-    return out
+    return json_safe(out)
 
 
 def metrics_arrays(results: Results) -> dict[str, np.ndarray]:

@@ -72,3 +72,22 @@ def test_demo_ran(capsys):
     assert cli.main(["demo", "ran", "--samples", "500", "--epochs", "2"]) == 0
     out = capsys.readouterr().out
     assert "neurons" in out and "NRMSE" in out
+
+
+def _strict_json(text: str):
+    def no_constants(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=no_constants)
+
+
+def test_divergence_mid_run_is_reported_and_results_kept(tmp_path, capsys):
+    out = tmp_path / "div"
+    status = cli.main(["run", QUICK, *TINY, "--set", "ran.eta0=1000", "--set",
+                       "experiment.train_episodes=2", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 3
+    assert len(err) == 1 and "non-finite" in err[0] and "train_diverged" in err[0]
+    summary = _strict_json((out / "summary.json").read_text())  # NaN written as null
+    assert summary[0]["train"]["diverged_fraction"] == 1.0
+    assert np.load(out / "metrics.npz")["train_diverged"].any()
