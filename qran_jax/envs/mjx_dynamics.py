@@ -31,6 +31,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from qran_jax.envs.kinematic import wrap_angle
+
 if TYPE_CHECKING:
     from qran_jax.envs.params import EnvParams
 
@@ -171,11 +173,6 @@ def step(params: EnvParams, dyn: DynState, command: jax.Array) -> DynState:
     return _refresh_camera(model, data)
 
 
-def _wrap(angle):
-    """Wraps an angle (rad) into (-pi, pi]; works on NumPy and JAX values."""
-    return np.pi - (np.pi - angle) % (2.0 * np.pi)
-
-
 def pose(params: EnvParams, dyn: DynState) -> jax.Array:
     """The true pose [5] (x m, y m, theta rad in (-pi, pi], pan rad, tilt rad).
 
@@ -183,7 +180,7 @@ def pose(params: EnvParams, dyn: DynState) -> jax.Array:
     as the kinematic dynamics reports it.
     """
     del params  # the pose is the joint configuration
-    return dyn.qpos.at[2].set(_wrap(dyn.qpos[2]))
+    return dyn.qpos.at[2].set(wrap_angle(dyn.qpos[2]))
 
 
 def camera_pose(params: EnvParams, dyn: DynState) -> tuple[jax.Array, jax.Array]:
