@@ -406,13 +406,14 @@ def _evaluate_all(setups, agents, exp, n_agents, n_conds):
     outcomes, trajectories = {}, {}
     k = min(exp.trajectory_seeds, exp.seeds)
     rows = np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k) for c in range(n_conds)])
-    pick = lambda t: jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[rows]), sharding.gather(t))  # noqa: E731
+    # The trajectory seeds' rows, gathered once for all controllers.
+    picked = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[rows]),
+                          sharding.gather((setups, agents.net, agents.prior_net))) if k else None
     for which in exp.controllers:
         out, _ = _eval_batch(setups, agents.net, agents.prior_net, exp.eval_poses, which, False)
         outcomes[which] = jax.tree.map(lambda x: x[:n_agents], sharding.gather(out))
         if k:
-            _, (traj, mask) = _eval_batch(pick(setups), pick(agents.net), pick(agents.prior_net),
-                                          exp.eval_poses, which, True)
+            _, (traj, mask) = _eval_batch(*picked, exp.eval_poses, which, True)
             trajectories[which] = (np.asarray(traj), np.asarray(mask))
     return outcomes, trajectories
 
