@@ -1,12 +1,12 @@
 """Benchmark of the experiment engine: agent steps per second (environment + Q-RAN learner).
 
 Each configuration (dynamics, sensing, batch) runs in its own subprocess: the agents are built
-from ``configs/quickstart.toml`` (plus ``--set`` overrides) with ``experiment.make_setups``, placed
-like ``run_group`` does (padded and sharded over the devices), initialized with ``_init_batch``,
-then trained with the engine's compiled ``_chunk_batch``: one warm-up chunk, then ``--chunks``
-timed chunks of ``--chunk-steps`` agent steps, each ending with ``block_until_ready``. Agent
-steps per second = batch * chunk_steps / chunk time (best and median over the chunks). The
-compile time of ``_chunk_batch`` is measured apart (``lower().compile()``).
+from ``configs/quickstart.toml`` (plus ``--set`` overrides) with ``engine.build``, placed as a run
+places them (``Program.setups``: padded and sharded over the devices), initialized with
+``Program.init``, then trained with the engine's compiled ``chunk_batch``: one warm-up chunk, then
+``--chunks`` timed chunks of ``--chunk-steps`` agent steps, each ending with
+``block_until_ready``. Agent steps per second = batch * chunk_steps / chunk time (best and median
+over the chunks). The compile time of ``chunk_batch`` is measured apart (``lower().compile()``).
 
 ``train_episodes`` is set above what any agent can finish, so no agent freezes during the
 benchmark: steps per agent / 50 + 2 (an episode from ~2 m takes ~440-500 steps under the linear
@@ -49,21 +49,17 @@ CONFIG = REPO / "configs" / "quickstart.toml"
 
 
 def build_agents(dynamics: str, sensing: str, batch: int, n_ep: int, overrides: list[str]):
-    """(setups, agents, needs_sup) for ``batch`` agents of the quickstart config, on device."""
+    """(setups, agents) for ``batch`` agents of the quickstart config, on device."""
     import jax
 
-    from qran_jax import config, experiment, sharding
+    from qran_jax import config, engine
 
     sets = [f"env.dynamics={dynamics}", f"env.sensing={sensing}", f"experiment.seeds={batch}",
             f"experiment.train_episodes={n_ep}", *overrides]
-    cfg = config.load(CONFIG, sets)
-    parts = [experiment._condition_parts(cfg)]
-    setups = experiment.make_setups(parts, batch, cfg.experiment.root_seed)
-    setups = sharding.shard(sharding.pad(setups, sharding.padded_size(batch)),
-                            sharding.seed_mesh())
-    needs_sup = cfg.qlearning.prior == "ran" or "ran" in cfg.experiment.controllers
-    agents = jax.block_until_ready(experiment._init_batch(setups, n_ep, needs_sup))
-    return setups, agents, needs_sup
+    program = engine.build(config.load(CONFIG, sets))
+    (group,) = program.groups
+    setups = program.setups(group)
+    return setups, jax.block_until_ready(program.init(group, setups))
 
 
 def child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int,
@@ -71,7 +67,7 @@ def child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int
     """Measures one configuration in this process (see the module docstring)."""
     import jax
 
-    from qran_jax import experiment
+    from qran_jax import engine
 
     dev = jax.devices()[0]
     stats = dev.memory_stats() if hasattr(dev, "memory_stats") else None
@@ -79,10 +75,10 @@ def child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int
     rss0 = rss_bytes()
     n_ep = (chunks + 1) * chunk_steps // 50 + 2
     t0 = time.perf_counter()
-    setups, agents, _ = build_agents(dynamics, sensing, batch, n_ep, overrides)
+    setups, agents = build_agents(dynamics, sensing, batch, n_ep, overrides)
     init_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    compiled = experiment._chunk_batch.lower(
+    compiled = engine.chunk_batch.lower(
         setups, agents, n_steps=chunk_steps, n_episodes=n_ep).compile()
     compile_s = time.perf_counter() - t0
     times = []

@@ -39,6 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchutil import REPO, device_info  # noqa: E402
+
 DEFAULT_OUT = REPO / "experiments" / "results" / "bench_envs.json"
 K_ALPHA, K_BETA = 0.25, 0.35  # eq. (15), as qran_jax.controllers.ControllerParams
 
@@ -348,7 +349,7 @@ def crosscheck(dynamics: str = "kinematic", steps: int = 1000) -> tuple[float, i
     obs_j, state = envs.reset_to(jnp.array([q[0], q[1], np.rad2deg(q[2])]), params)
     worst = float(np.abs(np.asarray(obs_j) - env.obs[0]).max())
     step = jax_jit_step(params)
-    for n in range(1, steps + 1):
+    for n in range(1, steps + 1):  # noqa: B007 (n is returned)
         v = linear_policy(env.obs)
         _, _, term, trunc, final = env.step(v)
         obs_j, state, _, term_j, trunc_j = step(state, jnp.float32(v[0]))

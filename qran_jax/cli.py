@@ -51,7 +51,7 @@ def _run(args: argparse.Namespace) -> int:
     import jax
 
     from qran_jax import config as cfg_mod
-    from qran_jax import experiment, results, sharding
+    from qran_jax import engine, results, sharding
 
     sharding.maybe_initialize_distributed()
 
@@ -62,7 +62,7 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / config.experiment.name
     if out.exists() and not args.force:
         raise UsageError(f"output directory {out} exists; pass --force to replace it")
-    res = experiment.run(config, progress=not args.quiet)
+    res = engine.run(config, progress=not args.quiet)
     if jax.process_index() != 0:  # every host computed the gathered results; one writes them
         return 0
     summary = results.write_run(out, config.to_dict(), res, force=args.force,

@@ -1,8 +1,8 @@
 """TOML experiment configs: stdlib ``tomllib`` into frozen, validated dataclasses.
 
 A config file has one table per section (``[experiment]``, ``[env]``, ``[ran]``, ``[qlearning]``,
-``[supervised]``, ``[supervised_ran]``) and an optional ``[sweep]`` table whose keys are
-``"section.field"`` and whose values are lists: the experiment runs the cartesian product.
+``[controller]``, ``[supervised]``, ``[supervised_ran]``) and an optional ``[sweep]`` table whose
+keys are ``"section.field"`` and whose values are lists: the experiment runs the cartesian product.
 Every key is checked: unknown keys, wrong types and out-of-range values raise ``ConfigError`` with
 one line naming the key and what is allowed.
 """
@@ -18,13 +18,82 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
+
 from qran_jax import qlearning, ran
+from qran_jax.controllers import ControllerParams
 from qran_jax.envs import EnvParams
-from qran_jax.experiment import ExperimentConfig, SupervisedConfig
+from qran_jax.validate import check_choice, check_int
+
+CONTROLLERS = ("linear", "ran", "qran")
 
 
 class ConfigError(ValueError):
     """A config problem, reported to the user as one line."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """What to run.
+
+    Attributes:
+      name: label used in progress lines and outputs.
+      seeds: independent learners per condition.
+      root_seed: the root of every random stream.
+      train_episodes: Q-RAN training episodes per seed (each with a fresh start pose).
+      eval_poses: evaluation start poses, drawn once and shared by every seed and controller.
+      controllers: controllers to evaluate: any of "linear" (eq. 15), "ran" (supervised RAN,
+        Section V-B), "qran" (greedy on the learned Q, eq. 4).
+      chunk_steps: agent steps per compiled training chunk (progress is printed between chunks).
+      trajectory_seeds: seeds whose evaluation trajectories are saved (all seeds' outcomes are).
+    """
+
+    name: str = "experiment"
+    seeds: int = 64
+    root_seed: int = 0
+    train_episodes: int = 30
+    eval_poses: int = 10
+    controllers: tuple[str, ...] = ("linear", "qran")
+    chunk_steps: int = 2000
+    trajectory_seeds: int = 4
+
+    def __post_init__(self) -> None:
+        own = "ExperimentConfig"
+        check_int(own, "seeds", self.seeds, 1)
+        check_int(own, "root_seed", self.root_seed, 0, 2**31 - 1)
+        check_int(own, "train_episodes", self.train_episodes, 0)
+        check_int(own, "eval_poses", self.eval_poses, 1)
+        check_int(own, "chunk_steps", self.chunk_steps, 1)
+        check_int(own, "trajectory_seeds", self.trajectory_seeds, 0)
+        if not self.controllers:
+            raise ValueError(f"{own}.controllers is empty; allowed: {', '.join(CONTROLLERS)}")
+        for name in self.controllers:
+            check_choice(own, "controllers", name, CONTROLLERS)
+
+
+@dataclasses.dataclass(frozen=True)
+class SupervisedConfig:
+    """The supervised layer of Section V-B.
+
+    Attributes:
+      demo_steps: agent steps recorded under the linear controller (with auto-reset).
+      epochs: passes of ``ran.fit`` over the recorded samples.
+      output_scale: v_rot (deg/s) is divided by this before fitting, so the RAN's error threshold
+        reads in units of the action magnitude.
+    """
+
+    demo_steps: int = 3000
+    epochs: int = 3
+    output_scale: float = 8.0
+
+    def __post_init__(self) -> None:
+        check_int("SupervisedConfig", "demo_steps", self.demo_steps, 1)
+        check_int("SupervisedConfig", "epochs", self.epochs, 1)
+
+
+jax.tree_util.register_dataclass(
+    SupervisedConfig, data_fields=["output_scale"], meta_fields=["demo_steps", "epochs"]
+)
 
 
 SECTIONS: dict[str, type] = {
@@ -32,10 +101,11 @@ SECTIONS: dict[str, type] = {
     "env": EnvParams,
     "ran": ran.RANConfig,
     "qlearning": qlearning.QConfig,
+    "controller": ControllerParams,
     "supervised": SupervisedConfig,
     "supervised_ran": ran.RANConfig,
 }
-SWEEPABLE = ("env", "ran", "qlearning", "supervised", "supervised_ran")
+SWEEPABLE = ("env", "ran", "qlearning", "controller", "supervised", "supervised_ran")
 # Section defaults that differ from the dataclass defaults. The supervised controller maps
 # (alpha, beta) to v_rot, so its network has two inputs; the paper gives no parameters for it
 # (Table I is the Q-RAN's), so it uses those of an ordinary supervised RAN fit: a finer error
@@ -55,6 +125,7 @@ class Config:
     env: EnvParams
     ran: ran.RANConfig
     qlearning: qlearning.QConfig
+    controller: ControllerParams
     supervised: SupervisedConfig
     supervised_ran: ran.RANConfig
     sweep: tuple[tuple[str, tuple[Any, ...]], ...] = ()

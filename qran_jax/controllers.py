@@ -2,9 +2,10 @@
 
 A controller maps an observation ``(P_hat, alpha_hat, beta_hat)`` (deg) to the robot's rotational
 velocity in deg/s; the environment applies ``v_trans = K_P * P_hat`` itself. The Q-RAN learner
-acts from a discrete set, so ``to_discrete`` maps a continuous command onto it. Every controller
-has the signature ``(obs, params) -> v_rot``, so the supervised-RAN controller of Section V-B (a
-RAN trained on the linear controller's (alpha, beta) -> v_rot) can take the linear one's place.
+acts from a discrete set, so ``to_discrete`` maps a continuous command onto it. ``linear`` takes
+its gains (``ControllerParams``, the ``[controller]`` config section); ``supervised_ran`` (Section
+V-B: a RAN trained on the linear controller's (alpha, beta) -> v_rot) takes its trained network and
+the env's input normalization instead, and can take the linear one's place as a prior.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax import ran
+from qran_jax.envs import EnvParams, learner_input
 from qran_jax.validate import check_range
 
 BANG_BANG_ACTIONS = (-8.0, 8.0)  # deg/s, the paper's action set (Section IV-C)
@@ -85,7 +87,8 @@ def to_discrete(v_rot: jax.Array, actions: jax.Array | tuple[float, ...]) -> jax
 
 
 def supervised_ran(
-    config: ran.RANConfig, net: ran.RANState, obs: jax.Array, env_params, output_scale: float
+    config: ran.RANConfig, net: ran.RANState, obs: jax.Array, env_params: EnvParams,
+    output_scale: float,
 ) -> jax.Array:
     """The supervised RAN controller of the layered architecture (Section V-B).
 
@@ -101,6 +104,4 @@ def supervised_ran(
     Returns:
       Rotational velocity, deg/s.
     """
-    from qran_jax.envs import learner_input
-
     return output_scale * ran.predict(config, net, learner_input(obs, env_params))

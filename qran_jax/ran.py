@@ -117,11 +117,11 @@ class RANConfig:
             ("dtype", DTYPES),
         ):
             check_choice(own, name, getattr(self, name), choices)
-        if isinstance(self.d_min, int | float) and isinstance(self.d_max, int | float):
-            if self.d_min > self.d_max:
-                raise ValueError(
-                    f"RANConfig.d_min = {self.d_min} exceeds d_max = {self.d_max}; need d_min <= d_max"
-                )
+        if (isinstance(self.d_min, int | float) and isinstance(self.d_max, int | float)
+                and self.d_min > self.d_max):
+            raise ValueError(
+                f"RANConfig.d_min = {self.d_min} exceeds d_max = {self.d_max}; need d_min <= d_max"
+            )
 
 
 jax.tree_util.register_dataclass(

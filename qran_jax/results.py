@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from qran_jax import stats
-from qran_jax.experiment import TRAJ_FIELDS, Results
+from qran_jax.agent import TRAJ_FIELDS
+from qran_jax.engine import Results
 
 
 def _eval_summary(success: np.ndarray, steps: np.ndarray) -> dict[str, Any]:

@@ -97,3 +97,15 @@ def test_to_dict_round_trips(tmp_path):
     raw.pop("sweep")
     again = C.from_dict(raw)
     assert again == cfg
+
+
+def test_controller_section_gains_and_errors(tmp_path):
+    cfg = C.load(write(tmp_path, "[controller]\nk_alpha = 0.3\n"))
+    assert (cfg.controller.k_alpha, cfg.controller.k_beta) == (0.3, 0.35)
+    assert cfg.to_dict()["controller"] == {"k_alpha": 0.3, "k_beta": 0.35}
+    with pytest.raises(C.ConfigError, match=r"unknown key \[controller\] k_p.*allowed: k_alpha"):
+        C.load(write(tmp_path, "[controller]\nk_p = 0.3\n"))
+    with pytest.raises(C.ConfigError, match=r"\[controller\] k_beta = 'x': expected float"):
+        C.load(write(tmp_path, "[controller]\nk_beta = 'x'\n"))
+    swept = C.conditions(C.load(write(tmp_path, '[sweep]\n"controller.k_beta" = [0.2, 0.5]\n')))
+    assert [c.controller.k_beta for _, c in swept] == [0.2, 0.5]

@@ -129,7 +129,7 @@ class RefRAN:
             ell = float(np.min(np.linalg.norm(x[None, :] - self.centers, axis=1)))  # eq. (8)
             big = abs(delta) > c.err_threshold if c.novelty_test == "abs" else delta > c.err_threshold
             if big and ell > self.d:  # eq. (9)
-                if self.K < c.capacity:
+                if c.capacity > self.K:
                     self.centers = np.vstack([self.centers, x[None, :]])
                     self.widths = np.append(self.widths, c.kappa * ell)
                     self.weights = np.append(self.weights, delta)
@@ -206,7 +206,7 @@ def test_matches_numpy_reference(overrides):
     xs, ys = make_stream(n, seed=0)
 
     ref = RefRAN(cfg)
-    steps = [ref.update(x, y) for x, y in zip(xs, ys)]
+    steps = [ref.update(x, y) for x, y in zip(xs, ys, strict=True)]
     r_ins = np.array([s[0] for s in steps])
     r_ref = np.array([s[1] for s in steps])
     r_slot = np.array([s[2] for s in steps])
@@ -290,7 +290,7 @@ def test_gradient_update_is_minus_eta_grad(overrides):
         grads = jax.grad(loss)(params)
         new, info = ran.update(cfg, state, x, target)
         assert not bool(info.inserted) and not bool(info.refused)
-        for got, p, g in zip((new.weights, new.bias, new.centers), params, grads):
+        for got, p, g in zip((new.weights, new.bias, new.centers), params, grads, strict=True):
             np.testing.assert_allclose(got, p - state.eta * g, rtol=1e-10, atol=1e-13)
         assert float(jnp.max(jnp.abs(new.centers - state.centers))) > 1e-6  # centres did move
 
@@ -316,7 +316,7 @@ def test_vmap_256_streams_equals_each_alone():
     for i in (0, 1, 77, 200, 255):
         state, info = alone(xs[i], ys[i])
         np.testing.assert_array_equal(info.inserted, binfo.inserted[i])
-        for got, want in zip(jax.tree.leaves(state), jax.tree.leaves(bstate)):
+        for got, want in zip(jax.tree.leaves(state), jax.tree.leaves(bstate), strict=True):
             np.testing.assert_allclose(got, want[i], rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(info.error, binfo.error[i], rtol=1e-5, atol=1e-5)
 
@@ -528,7 +528,7 @@ floats = dict(allow_nan=False, allow_infinity=False, width=32)
 def explicit_basis(cfg, x, centers, widths):
     """The basis of eqs. (1), (7), (13), neuron by neuron, in float64."""
     out = []
-    for mu, sigma in zip(centers.astype(np.float64), widths.astype(np.float64)):
+    for mu, sigma in zip(centers.astype(np.float64), widths.astype(np.float64), strict=True):
         r2 = float(np.sum((x.astype(np.float64) - mu) ** 2))
         if cfg.basis == "gaussian":
             s = (cfg.rho * sigma) ** 2 if cfg.width_form == "eq7" else cfg.rho * sigma**2
@@ -543,7 +543,10 @@ def explicit_basis(cfg, x, centers, widths):
 @st.composite
 def padded_states(draw):
     count = draw(st.integers(0, CAP))
-    arr = lambda shape, lo, hi: draw(hnp.arrays(np.float32, shape, elements=st.floats(lo, hi, **floats)))
+
+    def arr(shape, lo, hi):
+        return draw(hnp.arrays(np.float32, shape, elements=st.floats(lo, hi, **floats)))
+
     centers = arr((CAP, DIM), -0.5, 1.5)
     widths = arr((CAP,), 0.0625, 1.0)
     weights = arr((CAP,), -3.0, 3.0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from qran_jax import config as C
-from qran_jax import experiment, results
+from qran_jax import engine, results
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,7 +24,7 @@ def test_linear_controller_docks_from_2m_with_camera_over_many_seeds():
         "experiment.seeds=128", "experiment.train_episodes=0", "experiment.eval_poses=16",
         "experiment.controllers=['linear']", "experiment.trajectory_seeds=0",
     ])
-    summary = results.summarize(experiment.run(cfg, progress=False))[0]["eval"]["linear"]
+    summary = results.summarize(engine.run(cfg, progress=False))[0]["eval"]["linear"]
     assert summary["success_ci95"][0] > 0.95
     # Steps from ~2 m lie where the geometry puts them (docs/simulation.md: 400-550).
     assert 400 < summary["steps_mean"] < 550

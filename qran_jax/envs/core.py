@@ -25,8 +25,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from qran_jax import vision
-from qran_jax.envs.kinematic import head_limits, mount_camera_pose, wrap_angle
+from qran_jax.envs import vision
+from qran_jax.envs.geometry import head_limits, mount_camera_pose, wrap_angle
 from qran_jax.envs.params import EnvParams
 
 _DYNAMICS_MODULES = {"kinematic": "qran_jax.envs.kinematic", "mjx": "qran_jax.envs.mjx_dynamics"}

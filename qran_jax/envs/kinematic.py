@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from qran_jax.envs.geometry import head_limits, mount_camera_pose, wrap_angle
+
 if TYPE_CHECKING:
     from qran_jax.envs.params import EnvParams
 
@@ -33,18 +35,6 @@ class KinematicState(NamedTuple):
     """
 
     q: jax.Array
-
-
-def wrap_angle(a: jax.Array) -> jax.Array:
-    """Wraps an angle in radians to (-pi, pi]."""
-    return jnp.pi - jnp.mod(jnp.pi - a, 2.0 * jnp.pi)
-
-
-def head_limits(params: EnvParams) -> tuple[jax.Array, jax.Array]:
-    """Lower and upper head limits ([2] each: pan, tilt) in radians."""
-    lo = jnp.deg2rad(jnp.stack([params.pan_range_deg[0], params.tilt_range_deg[0]]))
-    hi = jnp.deg2rad(jnp.stack([params.pan_range_deg[1], params.tilt_range_deg[1]]))
-    return lo, hi
 
 
 def init(params: EnvParams, pose: jax.Array) -> KinematicState:
@@ -97,33 +87,6 @@ def pose(params: EnvParams, dyn: KinematicState) -> jax.Array:
     return dyn.q
 
 
-def mount_camera_pose(params: EnvParams, q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Camera pose for a robot pose ``q`` [5], from the mount geometry.
-
-    The optical centre sits ``cam_forward_m`` ahead of the axle at height ``cam_height_m`` (the
-    small offsets of the optical centre from the pan and tilt axes are neglected). The head pans
-    about the robot's z axis, then tilts (depression) about the panned camera's x axis.
-
-    Returns:
-      pos: [3] world position, m.
-      R: [3, 3] world-from-camera rotation; columns are the camera's x (image right), y (image
-        up) and z (backwards: the camera looks along -z), MuJoCo's convention.
-    """
-    x, y, theta, pan, tilt = q[0], q[1], q[2], q[3], q[4]
-    pos = jnp.stack([
-        x + params.cam_forward_m * jnp.cos(theta),
-        y + params.cam_forward_m * jnp.sin(theta),
-        jnp.asarray(params.cam_height_m, q.dtype),
-    ])
-    yaw = theta + pan
-    cy, sy, ct, st = jnp.cos(yaw), jnp.sin(yaw), jnp.cos(tilt), jnp.sin(tilt)
-    zero = jnp.zeros_like(cy)
-    right = jnp.stack([sy, -cy, zero])
-    up = jnp.stack([st * cy, st * sy, ct])
-    back = jnp.stack([-ct * cy, -ct * sy, st])
-    return pos, jnp.stack([right, up, back], axis=1)
-
-
 def camera_pose(params: EnvParams, dyn: KinematicState) -> tuple[jax.Array, jax.Array]:
-    """World pose of the camera, see ``mount_camera_pose``."""
+    """World pose of the camera, see ``geometry.mount_camera_pose``."""
     return mount_camera_pose(params, dyn.q)

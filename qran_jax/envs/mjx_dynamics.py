@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from qran_jax.envs.kinematic import wrap_angle
+from qran_jax.envs.geometry import wrap_angle
 
 if TYPE_CHECKING:
     from qran_jax.envs.params import EnvParams

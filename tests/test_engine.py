@@ -1,4 +1,4 @@
-"""The experiment engine: reference equivalence, reproducibility, sweeps, sharding."""
+"""The engine and the agent: reference equivalence, reproducibility, sweeps, sharding, pinned run."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from qran_jax import agent, engine, envs
 from qran_jax import config as C
-from qran_jax import envs, experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = [
@@ -43,7 +43,7 @@ class NumpyQRAN:
 
     def q(self, x):
         out = self.b
-        for mu, sg, w in zip(self.mu, self.sigma, self.w):
+        for mu, sg, w in zip(self.mu, self.sigma, self.w, strict=True):
             out += w * np.exp(-np.sum((x - mu) ** 2) / (self.rho * sg**2))
         return out
 
@@ -63,7 +63,7 @@ class NumpyQRAN:
                 self.mu.append(x), self.sigma.append(self.kappa * dist), self.w.append(delta)
             else:
                 new_mu = []
-                for k, (mu, sg, w) in enumerate(zip(self.mu, self.sigma, self.w)):
+                for k, (mu, sg, w) in enumerate(zip(self.mu, self.sigma, self.w, strict=True)):
                     s2 = self.rho * sg**2
                     phi = np.exp(-np.sum((x - mu) ** 2) / s2)
                     new_mu.append(mu + self.eta * delta * w * phi * 2 * (x - mu) / s2)
@@ -77,49 +77,48 @@ def test_first_episode_matches_plain_python_reference():
     """Exploration 0, fixed start: each engine step equals the NumPy reference step."""
     with jax.enable_x64(True):
         cfg = small_config("qlearning.epsilon0=0.0", "ran.dtype='float64'", seeds=1)
-        setup = experiment.make_setups(
-            [experiment._condition_parts(cfg)], 1, cfg.experiment.root_seed)
+        setup = engine.make_setups([agent.condition_of(cfg)], 1, cfg.experiment.root_seed)
         setup = jax.tree.map(lambda x: jnp.asarray(x[0]), setup)
-        setup = experiment._with_keys(setup)
-        agent = experiment.init_agent(setup, 1, False)
-        step = jax.jit(lambda a: experiment._train_step(setup, a, 1))
+        setup = engine.with_keys(setup)
+        learner = agent.init_agent(setup, 1, False)
+        step = jax.jit(lambda a: agent.train_step(setup, a, 1))
         r = cfg.ran
         ref = NumpyQRAN(r.eta0, r.tau, r.d_min, r.d_max, r.err_threshold, r.rho, r.kappa,
                         cfg.qlearning.gamma, cfg.qlearning.actions)
-        env_state, obs = agent.env_state, np.asarray(agent.obs)
-        env_step = jax.jit(lambda st, v: envs.step(jax.random.key(0), st, v, setup.env))
+        env_state, obs = learner.env_state, np.asarray(learner.obs)
+        env_step = jax.jit(lambda st, v: envs.step(jax.random.key(0), st, v, setup.cond.env))
         for t in range(cfg.env.t_max):
-            s = np.asarray(envs.learner_input(jnp.asarray(obs), setup.env))
+            s = np.asarray(envs.learner_input(jnp.asarray(obs), setup.cond.env))
             v = 0.25 * obs[1] + 0.35 * obs[2]  # eq. (15), the prior; epsilon = 0
             a = 0 if abs(v + 8.0) <= abs(v - 8.0) else 1
             obs2, env_state, rew, term, trunc, _ = env_step(env_state, cfg.qlearning.actions[a])
             obs2 = np.asarray(obs2)
-            s2 = np.asarray(envs.learner_input(jnp.asarray(obs2), setup.env))
+            s2 = np.asarray(envs.learner_input(jnp.asarray(obs2), setup.cond.env))
             ref.learn(s, a, float(rew), s2, bool(term))
-            agent = step(agent)
-            net = agent.net
+            learner = step(learner)
+            net = learner.net
             assert int(net.count) == len(ref.mu), f"step {t}: neuron count"
             np.testing.assert_allclose(np.asarray(net.weights[: len(ref.w)]), ref.w, atol=1e-9)
             np.testing.assert_allclose(float(net.bias), ref.b, atol=1e-9)
             np.testing.assert_allclose(np.asarray(net.centers[: len(ref.mu)]), ref.mu, atol=1e-9)
             if bool(term) or bool(trunc):
-                assert int(agent.episode) == 1 and int(agent.log.steps[0]) == t + 1
+                assert int(learner.episode) == 1 and int(learner.log.steps[0]) == t + 1
                 break
-            np.testing.assert_allclose(np.asarray(agent.obs), obs2, atol=1e-9)
+            np.testing.assert_allclose(np.asarray(learner.obs), obs2, atol=1e-9)
             obs = obs2
         else:
             pytest.fail("episode did not end")
         assert t > 50  # a real episode, not a one-step failure
 
 
-def _train_arrays(res: experiment.Results) -> dict[str, np.ndarray]:
+def _train_arrays(res: engine.Results) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in res.train._asdict().items()}
 
 
 def test_same_seed_same_numbers_and_independent_of_batch():
-    small = experiment.run(small_config(seeds=2), progress=False)
-    again = experiment.run(small_config(seeds=2), progress=False)
-    big = experiment.run(small_config(seeds=5), progress=False)
+    small = engine.run(small_config(seeds=2), progress=False)
+    again = engine.run(small_config(seeds=2), progress=False)
+    big = engine.run(small_config(seeds=5), progress=False)
     for k, v in _train_arrays(small).items():
         np.testing.assert_array_equal(v, _train_arrays(again)[k], err_msg=k)
         np.testing.assert_array_equal(v, _train_arrays(big)[k][:, :2], err_msg=k)
@@ -130,11 +129,11 @@ def test_same_seed_same_numbers_and_independent_of_batch():
 
 def test_sweep_grid_equals_separate_runs():
     sweep = ["sweep.ran.eta0=[0.1, 0.3]", "sweep.qlearning.epsilon0=[0.0, 0.1, 0.2]"]
-    grid = experiment.run(small_config(*sweep, seeds=2), progress=False)
+    grid = engine.run(small_config(*sweep, seeds=2), progress=False)
     assert len(grid.labels) == 6
     for c, labels in enumerate(grid.labels):
         sets = [f"{k}={v}" for k, v in labels.items()]
-        alone = experiment.run(small_config(*sets, seeds=2), progress=False)
+        alone = engine.run(small_config(*sets, seeds=2), progress=False)
         for k, v in _train_arrays(alone).items():
             np.testing.assert_array_equal(v[0], _train_arrays(grid)[k][c], err_msg=f"{labels} {k}")
 
@@ -144,10 +143,10 @@ SHARDED = textwrap.dedent("""
     import jax
     jax.config.update("jax_num_cpu_devices", 4)
     import numpy as np
-    from qran_jax import config as C, experiment
+    from qran_jax import config as C, engine
     assert jax.device_count() == 4
     cfg = C.load(sys.argv[1], json.loads(sys.argv[2]))
-    res = experiment.run(cfg, progress=False)
+    res = engine.run(cfg, progress=False)
     out = {k: np.asarray(v).tolist() for k, v in res.train._asdict().items()}
     out["eval_steps"] = np.asarray(res.eval["qran"].steps).tolist()
     print(json.dumps(out))
@@ -162,7 +161,67 @@ def test_four_devices_equal_one_device():
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     sharded = json.loads(proc.stdout.strip().splitlines()[-1])
-    single = experiment.run(C.load(ROOT / "configs" / "quickstart.toml", sets), progress=False)
+    single = engine.run(C.load(ROOT / "configs" / "quickstart.toml", sets), progress=False)
     for k, v in _train_arrays(single).items():
         np.testing.assert_array_equal(v, np.asarray(sharded[k]), err_msg=k)
     np.testing.assert_array_equal(np.asarray(single.eval["qran"].steps), sharded["eval_steps"])
+
+
+# A small run pinned before the engine was split into agent.py / engine.py (tests/data/pinned_run.npz,
+# written by the code of commit 0f3a59e on this CPU backend): refactors and performance work must
+# leave every array unchanged. Camera sensing and the supervised controller are on, so the image
+# pipeline, the demonstration and the fit are pinned too.
+PINNED = [
+    "experiment.seeds=3", "experiment.train_episodes=3", "experiment.eval_poses=2",
+    "experiment.chunk_steps=400", "experiment.trajectory_seeds=1",
+    "experiment.controllers=['linear', 'ran', 'qran']", "env.sensing='camera'",
+    "env.dynamics='kinematic'", "ran.capacity=64", "supervised.demo_steps=600",
+]
+
+
+def run_arrays(res: engine.Results) -> dict[str, np.ndarray]:
+    """Every array of a run, named as in metrics.npz."""
+    arrays = {f"train_{k}": np.asarray(v) for k, v in res.train._asdict().items()}
+    for c, o in res.eval.items():
+        arrays.update({f"eval_{c}_{k}": np.asarray(v) for k, v in o._asdict().items()})
+    for c, (traj, mask) in res.trajectories.items():
+        arrays[f"traj_{c}"], arrays[f"traj_{c}_mask"] = traj, mask
+    return arrays
+
+
+def test_pinned_run_is_bit_identical():
+    pinned = np.load(ROOT / "tests" / "data" / "pinned_run.npz")
+    got = run_arrays(engine.run(C.load(ROOT / "configs" / "quickstart.toml", PINNED),
+                                progress=False))
+    assert sorted(got) == sorted(pinned.files)
+    assert pinned["train_steps"].min() > 50  # real episodes, not one-step failures
+    for name in pinned.files:
+        np.testing.assert_array_equal(got[name], pinned[name], err_msg=name)
+
+
+def test_program_groups_by_compile_structure():
+    cfg = small_config("sweep.ran.eta0=[0.1, 0.3]", "sweep.ran.capacity=[32, 64]",
+                       "sweep.controller.k_beta=[0.35, 0.5]", seeds=2)
+    program = engine.build(cfg)
+    assert len(program.labels) == 8 and program.n_agents == 16
+    # capacity is static: two groups of four (eta0 and k_beta traced), in label order
+    assert [len(g.indices) for g in program.groups] == [4, 4]
+    assert sorted(i for g in program.groups for i in g.indices) == list(range(8))
+    for g in program.groups:
+        caps = {program.labels[i]["ran.capacity"] for i in g.indices}
+        assert len(caps) == 1 and all(c.ran.capacity in caps for c in g.conditions)
+    assert not any(g.needs_supervised for g in program.groups)
+
+
+def test_controller_gains_reach_the_linear_controller():
+    """A swept k_alpha changes the linear controller's evaluation; the default equals eq. (15)."""
+    sets = ["experiment.train_episodes=0", "experiment.controllers=['linear']",
+            "experiment.trajectory_seeds=1", "sweep.controller.k_alpha=[0.25, 0.6]"]
+    res = engine.run(small_config(*sets, seeds=1), progress=False)
+    traj, mask = res.trajectories["linear"]
+    for c, k_alpha in enumerate((0.25, 0.6)):
+        rows = traj[c, 0, 0][mask[c, 0, 0]]
+        # v_rot at step t is computed from the observation after step t - 1 (alpha, beta columns)
+        expected = k_alpha * rows[:-1, 3] + 0.35 * rows[:-1, 4]
+        np.testing.assert_allclose(rows[1:, 5], expected, rtol=1e-5, atol=1e-5)
+    assert not np.array_equal(traj[0, 0, 0], traj[1, 0, 0])

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from qran_jax.envs.kinematic import head_limits, wrap_angle
+from qran_jax.envs.geometry import head_limits, wrap_angle
 
 if TYPE_CHECKING:
     from qran_jax.envs.params import EnvParams

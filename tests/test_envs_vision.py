@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import envs, vision
-from qran_jax.envs import EnvParams, kinematic
+from qran_jax import envs
+from qran_jax.envs import EnvParams, geometry, kinematic, vision
 
 P = EnvParams(sensing="camera", pixel_noise_px=0.0, dropout_prob=0.0)
 F = 160.0 / np.tan(np.deg2rad(47.5 / 2))  # focal length, px
@@ -16,7 +16,7 @@ F = 160.0 / np.tan(np.deg2rad(47.5 / 2))  # focal length, px
 
 def camera(pan_deg, tilt_deg, x=0.0, y=0.0, theta_deg=0.0):
     q = jnp.array([x, y, np.deg2rad(theta_deg), np.deg2rad(pan_deg), np.deg2rad(tilt_deg)])
-    return kinematic.mount_camera_pose(P, q)
+    return geometry.mount_camera_pose(P, q)
 
 
 def test_rotation_is_mujocos_camera_convention():
@@ -106,7 +106,7 @@ def track_moving_can(params, sign=1.0, speed=0.05, distance=0.8, steps=120):
     can0 = jnp.array([distance + params.cam_forward_m, -0.5 * speed * steps * params.dt,
                       params.can_center_z])
     q = jnp.zeros(5)
-    pos, _ = kinematic.mount_camera_pose(params, q)
+    pos, _ = geometry.mount_camera_pose(params, q)
     # look_at_can assumes the can at the world origin: shift the camera instead.
     head = vision.look_at_can(params, pos - can0.at[2].set(0.0), 0.0)
     dyn = kinematic.init(params, q.at[3:].set(head))

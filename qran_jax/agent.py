@@ -1,0 +1,258 @@
+"""One learner's whole life as pure JAX: supervised layer, Q-RAN training, greedy evaluation.
+
+An *agent* is one (condition, seed) pair. ``init_agent`` builds it (optionally recording the linear
+controller and fitting the supervised RAN controller of Section V-B), ``train_step`` is one agent
+step of Q-RAN training (Section III steps 1-11, auto-reset as in Section IV-C), ``train_chunk``
+scans it, and ``evaluate`` runs one greedy episode of a named controller from a start pose shared
+by every seed. Nothing here batches, shards or prints: ``engine`` does that.
+
+Random streams are derived with ``fold_in`` from the seed's key, a stream tag and the step count,
+so an agent's numbers depend neither on the batch it runs in, nor on the chunk size, nor on the
+device count.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from qran_jax import controllers, envs, qlearning, ran
+from qran_jax.config import Config, SupervisedConfig
+
+# fold_in tags that separate the random streams of one seed.
+TRAIN, DEMO, EVAL, POSES, FIRST_RESET, DEMO_RESET = 0, 1, 2, 3, 4, 5
+TRAJ_FIELDS = ("x_mm", "y_mm", "theta_deg", "alpha_deg", "beta_deg", "v_rot_deg_s")
+
+
+class Condition(NamedTuple):
+    """The parameters of one experimental condition (the sweepable sections of a config)."""
+
+    env: envs.EnvParams
+    ran: ran.RANConfig
+    q: qlearning.QConfig
+    supervised: SupervisedConfig
+    supervised_ran: ran.RANConfig
+    controller: controllers.ControllerParams
+
+
+def condition_of(config: Config) -> Condition:
+    """The ``Condition`` of a single-condition config (one element of ``config.conditions``)."""
+    return Condition(env=config.env, ran=config.ran, q=config.qlearning,
+                     supervised=config.supervised, supervised_ran=config.supervised_ran,
+                     controller=config.controller)
+
+
+class Setup(NamedTuple):
+    """Per-agent constants: the condition's parameters and the agent's keys (typed keys)."""
+
+    cond: Condition
+    key: jax.Array  # this seed's key: fold_in(root, seed)
+    root: jax.Array  # the root key, shared by all agents (for the shared evaluation poses)
+
+
+class EpisodeLog(NamedTuple):
+    """Per-episode training records, [E] each."""
+
+    success: jax.Array
+    steps: jax.Array
+    ret: jax.Array
+    neurons: jax.Array
+    examples: jax.Array
+    saturated: jax.Array
+    diverged: jax.Array
+
+
+class Agent(NamedTuple):
+    """The carried state of one learner during training."""
+
+    env_state: Any
+    obs: jax.Array
+    net: ran.RANState
+    prior_net: ran.RANState
+    steps: jax.Array
+    episode: jax.Array
+    ep_return: jax.Array
+    ep_steps: jax.Array
+    diverged: jax.Array
+    log: EpisodeLog
+
+
+def needs_supervised(cond: Condition, evaluated: tuple[str, ...]) -> bool:
+    """Whether the supervised RAN controller must be trained: it is the prior or is evaluated."""
+    return cond.q.prior == "ran" or "ran" in evaluated
+
+
+def prior_v_rot(cond: Condition, prior_net: ran.RANState, obs: jax.Array, which: str) -> jax.Array:
+    """The continuous rotational velocity (deg/s) of the "linear" or supervised "ran" controller."""
+    if which == "ran":
+        return controllers.supervised_ran(
+            cond.supervised_ran, prior_net, obs, cond.env, cond.supervised.output_scale
+        )
+    return controllers.linear(obs, cond.controller)
+
+
+def _prior_action(cond: Condition, prior_net, obs, q: jax.Array) -> jax.Array:
+    """The behaviour policy's non-random action (eq. 3), an index into the action set."""
+    if cond.q.prior == "none":
+        return qlearning.greedy_action(q)
+    v = prior_v_rot(cond, prior_net, obs, cond.q.prior)
+    return controllers.to_discrete(v, jnp.asarray(cond.q.actions))
+
+
+def _log_episode(agent: Agent, done, success, net, n_episodes: int) -> EpisodeLog:
+    """Writes the finished episode's record at index ``agent.episode`` (nothing if not done)."""
+    idx = jnp.where(done, agent.episode, n_episodes)  # out of range: dropped
+    values = EpisodeLog(
+        success=success, steps=agent.ep_steps + 1, ret=agent.ep_return,
+        neurons=net.count, examples=net.n_updates, saturated=net.saturated,
+        diverged=agent.diverged,
+    )
+    return jax.tree.map(lambda buf, v: buf.at[idx].set(v.astype(buf.dtype), mode="drop"),
+                        agent.log, values)
+
+
+def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
+    """One agent step of Q-RAN training (Section III steps 1-11); frozen after the last episode."""
+    c = setup.cond
+    key = jax.random.fold_in(jax.random.fold_in(setup.key, TRAIN), agent.steps)
+    k_act, k_env = jax.random.split(key)
+    s = envs.learner_input(agent.obs, c.env)
+    q = qlearning.q_values(c.ran, agent.net, c.q, s)
+    n_eps = agent.episode if c.q.epsilon_unit == "episode" else agent.steps
+    eps = qlearning.exploration_rate(c.q, n_eps)
+    a = qlearning.behaviour_action(
+        k_act, _prior_action(c, agent.prior_net, agent.obs, q), eps, len(c.q.actions)
+    )
+    v_rot = jnp.asarray(c.q.actions)[a]
+    obs, env_state, reward, term, trunc, info = envs.auto_reset_step(
+        k_env, agent.env_state, v_rot, c.env
+    )
+    done = term | trunc
+    s_next = envs.learner_input(jnp.where(done, info["final_obs"], obs), c.env)
+    terminal = term | (trunc & (c.q.timeout == "terminal"))
+    net, linfo = qlearning.learn(c.ran, c.q, agent.net, s, a, reward, s_next, terminal)
+    if c.ran.decay_unit == "external":
+        net = jax.lax.cond(done, lambda n: ran.advance(c.ran, n), lambda n: n, net)
+    diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
+    ep_return = agent.ep_return + reward
+    new = Agent(
+        env_state=env_state, obs=obs, net=net, prior_net=agent.prior_net,
+        steps=agent.steps + 1, episode=agent.episode + done.astype(jnp.int32),
+        ep_return=jnp.where(done, 0.0, ep_return), ep_steps=jnp.where(done, 0, agent.ep_steps + 1),
+        diverged=diverged,
+        log=_log_episode(agent._replace(ep_return=ep_return, diverged=diverged), done,
+                         info["goal"], net, n_episodes),
+    )
+    active = agent.episode < n_episodes
+    return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, agent)
+
+
+def collect_demo(setup: Setup) -> tuple[jax.Array, jax.Array]:
+    """Records (learner input, v_rot / scale) under the linear controller (Section V-B).
+
+    Returns:
+      xs: [demo_steps, 2] normalized (alpha, beta); ys: [demo_steps] v_rot / output_scale.
+    """
+    c = setup.cond
+    key = jax.random.fold_in(setup.key, DEMO)
+    obs, state = envs.reset(jax.random.fold_in(setup.key, DEMO_RESET), c.env)
+
+    def body(carry, t):
+        obs, state = carry
+        v = controllers.linear(obs, c.controller)
+        sample = (envs.learner_input(obs, c.env), v / c.supervised.output_scale)
+        obs, state, *_ = envs.auto_reset_step(jax.random.fold_in(key, t), state, v, c.env)
+        return (obs, state), sample
+
+    _, (xs, ys) = jax.lax.scan(body, (obs, state), jnp.arange(c.supervised.demo_steps))
+    return xs, ys
+
+
+def supervised_net(setup: Setup, needed: bool) -> ran.RANState:
+    """The supervised RAN controller, trained on a demonstration, or an empty net if unused."""
+    cfg = setup.cond.supervised_ran
+    if not needed:
+        return ran.init(cfg)
+    xs, ys = collect_demo(setup)
+    net, _ = ran.fit(cfg, xs, ys, epochs=setup.cond.supervised.epochs)
+    return net
+
+
+def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
+    """A fresh learner: empty Q-network (K = 0, Section III) and the first start pose."""
+    obs, env_state = envs.reset(jax.random.fold_in(setup.key, FIRST_RESET), setup.cond.env)
+    zeros = lambda dt: jnp.zeros((n_episodes,), dt)  # noqa: E731
+    log = EpisodeLog(zeros(bool), zeros(jnp.int32), zeros(jnp.float32), zeros(jnp.int32),
+                     zeros(jnp.int32), zeros(bool), zeros(bool))
+    return Agent(
+        env_state=env_state, obs=obs, net=ran.init(setup.cond.ran),
+        prior_net=supervised_net(setup, needs_sup),
+        steps=jnp.zeros((), jnp.int32), episode=jnp.zeros((), jnp.int32),
+        ep_return=jnp.zeros((), jnp.float32), ep_steps=jnp.zeros((), jnp.int32),
+        diverged=jnp.zeros((), bool), log=log,
+    )
+
+
+def train_chunk(setup: Setup, agent: Agent, n_steps: int, n_episodes: int) -> Agent:
+    """``n_steps`` training steps of one agent as one ``lax.scan``."""
+    def body(a, _):
+        return train_step(setup, a, n_episodes), None
+
+    return jax.lax.scan(body, agent, None, length=n_steps)[0]
+
+
+class Outcome(NamedTuple):
+    """The result of one evaluation episode."""
+
+    success: jax.Array
+    steps: jax.Array
+    failure: jax.Array
+
+
+def controller_v_rot(setup: Setup, net, prior_net, obs: jax.Array, which: str) -> jax.Array:
+    """Rotational velocity (deg/s) of evaluated controller ``which`` ("linear", "ran", "qran")."""
+    c = setup.cond
+    if which == "qran":
+        q = qlearning.q_values(c.ran, net, c.q, envs.learner_input(obs, c.env))
+        return jnp.asarray(c.q.actions)[qlearning.greedy_action(q)]
+    return prior_v_rot(c, prior_net, obs, which)
+
+
+def evaluate(setup: Setup, net, prior_net, pose_id: jax.Array, which: str, t_max: int,
+             record: bool):
+    """One greedy evaluation episode of controller ``which`` from shared start pose ``pose_id``.
+
+    Returns:
+      ``Outcome`` and, if ``record``, the trajectory [t_max, len(TRAJ_FIELDS)] with a [t_max]
+      mask of the steps before the episode ended (else None).
+    """
+    env = setup.cond.env
+    pose_key = jax.random.fold_in(jax.random.fold_in(setup.root, POSES), pose_id)
+    noise_key = jax.random.fold_in(jax.random.fold_in(setup.key, EVAL), pose_id)
+    obs, state = envs.reset(pose_key, env)
+
+    def body(carry, t):
+        obs, state, done, out = carry
+        v = controller_v_rot(setup, net, prior_net, obs, which)
+        obs2, state2, _, term, trunc, info = envs.step(jax.random.fold_in(noise_key, t), state, v,
+                                                       env)
+        row = jnp.stack([info["x"] * 1e3, info["y"] * 1e3, info["theta"], obs2[1],
+                         obs2[2], v]) if record else None
+        live = ~done
+        out = Outcome(out.success | (live & info["goal"]), out.steps + live.astype(jnp.int32),
+                      jnp.where(live & (term | trunc), info["failure_reason"], out.failure))
+        keep = lambda new, old: jnp.where(live, new, old)  # noqa: E731
+        carry = (keep(obs2, obs), jax.tree.map(keep, state2, state), done | term | trunc, out)
+        return carry, ((row, live) if record else None)
+
+    init = (obs, state, jnp.zeros((), bool),
+            Outcome(jnp.zeros((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)))
+    if record:
+        (_, _, _, out), traj = jax.lax.scan(body, init, jnp.arange(t_max))
+        return out, traj
+    # Outcomes only: stop when the episode ends (while it runs, its step count is the time t).
+    _, _, _, out = jax.lax.while_loop(lambda c: ~c[2] & (c[3].steps < t_max),
+                                      lambda c: body(c, c[3].steps)[0], init)
+    return out, None

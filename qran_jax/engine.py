@@ -1,0 +1,293 @@
+"""The host engine: conditions grouped by compile structure, batched, sharded, trained, evaluated.
+
+``build(config)`` resolves a config into a ``Program``: its conditions (the sweep's cartesian
+product) grouped so that conditions differing only in traced fields share one compiled program
+(``Group``). For each group the program builds the per-agent ``Setup`` rows (condition x seed),
+pads and shards them over every device, initializes the agents, trains them in compiled chunks
+with a progress line between chunks (a callback inside the vmapped scan would run once per seed),
+and evaluates every named controller from the shared start poses. ``run(config)`` does all of it.
+
+The jitted batch functions (``init_batch``, ``chunk_batch``, ``eval_batch``) are module-level, so
+each static shape compiles once per process whatever the number of programs built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import sys
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qran_jax import sharding
+from qran_jax.agent import (
+    Agent,
+    Condition,
+    EpisodeLog,
+    Outcome,
+    Setup,
+    condition_of,
+    evaluate,
+    init_agent,
+    needs_supervised,
+    train_chunk,
+)
+from qran_jax.config import Config, ExperimentConfig, conditions
+
+
+def _stack(trees: list) -> Any:
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
+
+
+def make_setups(conds: list[Condition], seeds: int, root_seed: int) -> Setup:
+    """Host ``Setup`` rows for ``conds`` (all of one compile group) x seeds, condition-major.
+
+    Keys are raw key data (``jax.random.key_data``) so that the rows can be padded and sharded
+    like any array; ``with_keys`` turns them back into typed keys inside the compiled program.
+    """
+    cond_ids = np.repeat(np.arange(len(conds)), seeds)
+    seed_ids = np.tile(np.arange(seeds), len(conds))
+    per_agent = jax.tree.map(lambda x: x[cond_ids], _stack(list(conds)))
+    root = jax.random.key_data(jax.random.key(root_seed))
+    keys = np.asarray(jax.vmap(lambda s: jax.random.key_data(
+        jax.random.fold_in(jax.random.key(root_seed), s)))(jnp.asarray(seed_ids)))
+    roots = np.broadcast_to(np.asarray(root), (len(cond_ids),) + np.shape(root))
+    return Setup(cond=per_agent, key=keys, root=roots)
+
+
+def with_keys(setup: Setup) -> Setup:
+    """Turns raw key data back into typed keys inside the compiled program."""
+    return setup._replace(key=jax.random.wrap_key_data(setup.key),
+                          root=jax.random.wrap_key_data(setup.root))
+
+
+@functools.partial(jax.jit, static_argnames=("n_episodes", "needs_sup"))
+def init_batch(setups: Setup, n_episodes: int, needs_sup: bool) -> Agent:
+    """``init_agent`` for every row of ``setups`` (raw keys)."""
+    return jax.vmap(lambda s: init_agent(with_keys(s), n_episodes, needs_sup))(setups)
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps", "n_episodes"), donate_argnames="agents")
+def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> Agent:
+    """``train_chunk`` of ``n_steps`` for every agent; ``agents`` is donated."""
+    return jax.vmap(lambda s, a: train_chunk(with_keys(s), a, n_steps, n_episodes))(setups, agents)
+
+
+@functools.partial(jax.jit, static_argnames=("n_poses", "which", "record"))
+def eval_batch(setups: Setup, nets, priors, n_poses: int, which: str, record: bool):
+    """Evaluation of every agent (rows) from every shared pose (columns)."""
+    def one(s, net, prior):
+        s = with_keys(s)
+        return jax.vmap(lambda p: evaluate(s, net, prior, p, which, s.cond.env.t_max, record))(
+            jnp.arange(n_poses))
+
+    return jax.vmap(one)(setups, nets, priors)
+
+
+class Progress:
+    """Prints one line per training chunk: episodes done, agent steps/s, elapsed, ETA."""
+
+    def __init__(self, name: str, total_episodes: int, stream=sys.stderr):
+        self.name, self.total, self.stream = name, total_episodes, stream
+        self.start = time.perf_counter()
+
+    def update(self, episodes_done: int, agent_steps: int) -> None:
+        elapsed = time.perf_counter() - self.start
+        frac = episodes_done / max(self.total, 1)
+        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
+        print(f"[{self.name}] train episodes {episodes_done}/{self.total} ({100 * frac:5.1f}%) "
+              f"| {agent_steps / max(elapsed, 1e-9):,.0f} agent-steps/s | {elapsed:6.1f}s elapsed "
+              f"| ETA {eta:6.1f}s", file=self.stream, flush=True)
+
+
+class GroupResult(NamedTuple):
+    """Host arrays for the agents of one compile group, leading axis = agent (condition-major)."""
+
+    log: EpisodeLog
+    outcomes: dict[str, Outcome]
+    trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+class Results(NamedTuple):
+    """Everything a run produced, as host arrays with a leading condition axis.
+
+    Layout (C conditions, S seeds, E training episodes, K controllers, P poses, T seeds with
+    trajectories, L = t_max steps, F = len(agent.TRAJ_FIELDS)):
+      ``train``: ``EpisodeLog`` of [C, S, E] arrays;
+      ``eval``: controller name -> ``Outcome`` of [C, S, P] arrays;
+      ``trajectories``: controller name -> ([C, T, P, L, F] float32, [C, T, P, L] bool mask);
+      ``labels``: one dict per condition with its sweep values.
+    """
+
+    train: EpisodeLog
+    eval: dict[str, Outcome]
+    trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
+    labels: list[dict[str, Any]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """Conditions that share one compiled program (they differ only in traced fields).
+
+    Attributes:
+      indices: the conditions' positions in ``Program.labels``.
+      conditions: their parameters.
+      needs_supervised: the supervised RAN controller is trained (prior "ran" or evaluated).
+    """
+
+    indices: tuple[int, ...]
+    conditions: tuple[Condition, ...]
+    needs_supervised: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class Program:
+    """A resolved experiment: what to run and the compile groups to run it in (see ``build``)."""
+
+    experiment: ExperimentConfig
+    labels: tuple[dict[str, Any], ...]
+    groups: tuple[Group, ...]
+
+    @property
+    def n_agents(self) -> int:
+        """Agents over all conditions: conditions x seeds."""
+        return len(self.labels) * self.experiment.seeds
+
+    def setups(self, group: Group) -> Setup:
+        """The group's ``Setup`` rows, padded to the device count and sharded over the seed axis."""
+        rows = make_setups(list(group.conditions), self.experiment.seeds,
+                           self.experiment.root_seed)
+        n_pad = sharding.padded_size(len(group.conditions) * self.experiment.seeds)
+        return sharding.shard(sharding.pad(rows, n_pad), sharding.seed_mesh())
+
+    def init(self, group: Group, setups: Setup) -> Agent:
+        """Fresh agents for the group's (sharded) ``setups``."""
+        return init_batch(setups, self.experiment.train_episodes, group.needs_supervised)
+
+    def chunk(self, setups: Setup, agents: Agent) -> Agent:
+        """One compiled training chunk of ``experiment.chunk_steps`` (``agents`` is donated)."""
+        return chunk_batch(setups, agents, self.experiment.chunk_steps,
+                           self.experiment.train_episodes)
+
+    def train(self, group: Group, setups: Setup,
+              progress: Callable[[int, int], None] | None = None) -> Agent:
+        """Initializes and trains the group's agents until every one has finished its episodes."""
+        exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
+        n_ep = exp.train_episodes
+        agents = self.init(group, setups)
+        max_chunks = -(-n_ep * (group.conditions[0].env.t_max + 1) // exp.chunk_steps) + 1
+        for _ in range(max_chunks):
+            if n_ep == 0 or np.asarray(agents.episode)[:n_real].min() >= n_ep:
+                break
+            agents = self.chunk(setups, agents)
+            if progress is not None:
+                progress(int(np.minimum(np.asarray(agents.episode)[:n_real], n_ep).sum()),
+                         int(np.asarray(agents.steps)[:n_real].sum()))
+        return agents
+
+    def evaluate(self, group: Group, setups: Setup, agents: Agent):
+        """Greedy evaluation of each named controller on the shared poses, for every agent.
+
+        Outcomes are kept for all agents; trajectories only for the first ``trajectory_seeds``
+        seeds of each condition (they are [t_max] long per pose).
+
+        Returns:
+          (outcomes, trajectories): controller -> ``Outcome`` of [agents, P] host arrays, and
+          controller -> ([rows, P, t_max, F], [rows, P, t_max]) for the trajectory rows.
+        """
+        exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
+        k = min(exp.trajectory_seeds, exp.seeds)
+        rows = np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k)
+                               for c in range(len(group.conditions))])
+        # The trajectory seeds' rows, gathered once for all controllers.
+        picked = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[rows]),
+                              sharding.gather((setups, agents.net, agents.prior_net))) if k else None
+        outcomes, trajectories = {}, {}
+        for which in exp.controllers:
+            out, _ = eval_batch(setups, agents.net, agents.prior_net, exp.eval_poses, which, False)
+            outcomes[which] = jax.tree.map(lambda x: x[:n_real], sharding.gather(out))
+            if k:
+                _, (traj, mask) = eval_batch(*picked, exp.eval_poses, which, True)
+                trajectories[which] = (np.asarray(traj), np.asarray(mask))
+        return outcomes, trajectories
+
+    def run_group(self, group: Group,
+                  progress: Callable[[int, int], None] | None = None) -> GroupResult:
+        """Trains and evaluates all agents of one compile group."""
+        setups = self.setups(group)
+        agents = self.train(group, setups, progress)
+        outcomes, trajectories = self.evaluate(group, setups, agents)
+        n_real = len(group.conditions) * self.experiment.seeds
+        log = jax.tree.map(lambda x: x[:n_real], sharding.gather(agents.log))
+        return GroupResult(log, outcomes, trajectories)
+
+    def run(self, progress: bool = True) -> Results:
+        """Runs every group and returns ``Results`` in the order of ``labels``."""
+        exp = self.experiment
+        bar = Progress(exp.name, self.n_agents * exp.train_episodes) if progress else None
+        per_cond: dict[int, tuple] = {}
+        done_before, steps_before = 0, 0
+        for group in self.groups:
+            def report(eps, steps, _d=done_before, _s=steps_before):
+                bar.update(_d + eps, _s + steps)
+
+            res = self.run_group(group, report if bar else None)
+            done_before += len(group.indices) * exp.seeds * exp.train_episodes
+            steps_before += int(res.log.steps.sum())
+            per_cond.update(_split_group(res, group, exp))
+        return _assemble(per_cond, self.labels, exp.controllers)
+
+
+def _split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
+    """A group's agent-major arrays cut into one (log, outcomes, trajectories) per condition."""
+    k = min(exp.trajectory_seeds, exp.seeds)
+    out = {}
+    for j, i in enumerate(group.indices):
+        rows = slice(j * exp.seeds, (j + 1) * exp.seeds)
+        out[i] = (
+            jax.tree.map(lambda x, r=rows: x[r], res.log),
+            {c: jax.tree.map(lambda x, r=rows: x[r], o) for c, o in res.outcomes.items()},
+            {c: (t[j * k:(j + 1) * k], m[j * k:(j + 1) * k])
+             for c, (t, m) in res.trajectories.items()},
+        )
+    return out
+
+
+def _assemble(per_cond: dict[int, tuple], labels, controllers) -> Results:
+    """Stacks per-condition pieces along a leading condition axis."""
+    order = [per_cond[i] for i in range(len(labels))]
+    train = _stack([o[0] for o in order])
+    evals = {c: _stack([o[1][c] for o in order]) for c in controllers}
+    trajs = {c: (np.stack([o[2][c][0] for o in order]), np.stack([o[2][c][1] for o in order]))
+             for c in order[0][2]}
+    return Results(train, evals, trajs, list(labels))
+
+
+def build(config: Config) -> Program:
+    """Resolves ``config`` into a ``Program``: its conditions and their compile groups.
+
+    Conditions that share their static fields (pytree structure) are batched into one compiled
+    program; the others (e.g. a different ``capacity`` or action set) form groups of their own.
+    """
+    exp = config.experiment
+    conds = conditions(config)
+    by_structure: dict[Any, list[int]] = {}
+    parts = [condition_of(cfg) for _, cfg in conds]
+    for i, cond in enumerate(parts):
+        by_structure.setdefault(jax.tree.structure(cond), []).append(i)
+    groups = tuple(
+        Group(tuple(members), tuple(parts[i] for i in members),
+              needs_supervised(parts[members[0]], exp.controllers))
+        for members in by_structure.values()
+    )
+    return Program(exp, tuple(labels for labels, _ in conds), groups)
+
+
+def run(config: Config, progress: bool = True) -> Results:
+    """Runs every condition of ``config`` and returns ``Results`` (``build(config).run()``)."""
+    return build(config).run(progress)
