@@ -23,6 +23,7 @@ import jax
 from qran_jax import qlearning, ran
 from qran_jax.controllers import ControllerParams
 from qran_jax.envs import EnvParams
+from qran_jax.envs.profiles import DEFAULT_PROFILE, PROFILES
 from qran_jax.validate import check_choice, check_int
 
 CONTROLLERS = ("linear", "ran", "qran")
@@ -129,10 +130,12 @@ class Config:
     supervised: SupervisedConfig
     supervised_ran: ran.RANConfig
     sweep: tuple[tuple[str, tuple[Any, ...]], ...] = ()
+    env_profile: str = DEFAULT_PROFILE
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict of every resolved value."""
+        """A JSON-ready dict of every resolved value (``env.profile`` names the profile)."""
         out = {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
+        out["env"] = {"profile": self.env_profile, **out["env"]}
         out["sweep"] = {key: list(values) for key, values in self.sweep}
         return out
 
@@ -205,9 +208,22 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     return raw
 
 
+def _with_profile(table: Mapping[str, Any]) -> tuple[dict[str, Any], str]:
+    """The ``[env]`` table over its profile's values, and the profile's name."""
+    table = dict(table)
+    name = table.pop("profile", DEFAULT_PROFILE)
+    if not isinstance(name, str) or name not in PROFILES:
+        raise ConfigError(f"[env] profile = {name!r} is not a simulation profile; "
+                          f"allowed: {', '.join(PROFILES)}")
+    return {**PROFILES[name], **table}, name
+
+
 def _check_sweep(table: Mapping[str, Any]) -> tuple[tuple[str, tuple[Any, ...]], ...]:
     axes = []
     for key, values in table.items():
+        if key == "env.profile":
+            raise ConfigError("[sweep] 'env.profile': profiles are not swept (the [env] keys "
+                              "would override them); run each with --set env.profile=NAME")
         section, _, field = key.partition(".")
         if section not in SWEEPABLE:
             raise ConfigError(
@@ -231,8 +247,10 @@ def from_dict(raw: Mapping[str, Any]) -> Config:
             )
         if not isinstance(raw[section], dict):
             raise ConfigError(f"[{section}] must be a table")
-    parts = {name: build_section(name, raw.get(name, {})) for name in SECTIONS}
-    return Config(**parts, sweep=_check_sweep(raw.get("sweep", {})))
+    env_table, profile = _with_profile(raw.get("env", {}))
+    parts = {name: build_section(name, env_table if name == "env" else raw.get(name, {}))
+             for name in SECTIONS}
+    return Config(**parts, sweep=_check_sweep(raw.get("sweep", {})), env_profile=profile)
 
 
 def load(path: str | Path, overrides: Sequence[str] = ()) -> Config:

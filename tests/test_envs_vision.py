@@ -181,3 +181,33 @@ def test_camera_estimates_near_the_truth_after_reset(phi, offset):
         assert abs(float(obs[2])) < abs(float(ideal_obs[2]))
     else:
         assert abs(float(obs[2])) < 0.5
+
+
+def _near_field(params: EnvParams, distances) -> tuple[np.ndarray, np.ndarray]:
+    """(|beta_hat - beta|, stripe samples imaged) at the first image from each distance, 10 deg
+    off the table normal, heading at the goal point, noise-free."""
+    errors, counts = [], []
+    for d in distances:
+        obs, state = envs.reset_to(envs.start_pose(d, 10.0, 0.0, params), params)
+        beta = float(envs.polar_state(params, state.dyn.q)[2])
+        cam = kinematic.camera_pose(params, state.dyn)
+        _, mask = vision.pixelize(jax.random.key(0), *vision.project(
+            vision.stripe_points(params), *cam, params), params)
+        errors.append(abs(float(obs[2]) - beta))
+        counts.append(int(mask.sum()))
+    return np.array(errors), np.array(counts)
+
+
+@pytest.mark.parametrize("width, rows", [(0.0, 1), (0.03, 4)])
+def test_near_field_slope_error_grows_as_the_stripe_leaves_the_view(width, rows):
+    """Close to the table the camera looks steeply down, only a short piece of the stripe stays
+    in the image, and arctan of its image slope (eq. 16) reads the camera's yaw, not beta."""
+    p = EnvParams(sensing="camera", pixel_noise_px=0.0, dropout_prob=0.0, stripe_width_m=width,
+                  n_stripe_rows=rows)
+    near = [0.3, 0.2, 0.12, 0.08, 0.05, 0.03, 0.01]
+    errors, counts = _near_field(p, near)
+    assert np.all(np.diff(errors) > 0), errors
+    assert errors[-1] > 3 * errors[0]
+    _, far_counts = _near_field(p, [2.0])
+    assert counts[-1] < 0.5 * far_counts[0]  # fewer stripe pixels near the goal
+    assert far_counts[0] == p.n_stripe * rows  # far away the whole stripe is in view

@@ -14,6 +14,12 @@ Task rules (docs/simulation.md gives the numbers and their sources):
   (Table I), the can lost from the image, or the body's front past the table edge;
 - truncation: ``t >= t_max`` (Table I); it is rewarded like a failure, but reported apart so a
   learner can bootstrap through it.
+
+What the real robot adds to eq. (14) (Section IV-A: "time lag and the momentum of the robot and
+camera control") is optional and off by default: vision latency (``latency_steps``: the robot
+acts on, and judges failure by, an observation that many frames old), a lag between the head
+servo's command and the head (``head_tau_s``), the drive's lag (``base_tau_s``, kinematic base;
+``kinematic.py``) and a stripe of finite width (``stripe_width_m``, ``vision.py``).
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import jax.numpy as jnp
 
 from qran_jax.envs import vision
 from qran_jax.envs.geometry import head_limits, mount_camera_pose, wrap_angle
+from qran_jax.envs.lag import first_order
 from qran_jax.envs.params import EnvParams
 
 _DYNAMICS_MODULES = {"kinematic": "qran_jax.envs.kinematic", "mjx": "qran_jax.envs.mjx_dynamics"}
@@ -42,9 +49,13 @@ class EnvState(NamedTuple):
     Attributes:
       dyn: the dynamics state (``kinematic.KinematicState`` or the MJX one).
       t: int32 steps taken in this episode.
-      head_target: [2] (pan, tilt) target of the head servo for the next step, rad.
+      head_target: [2] (pan, tilt) target of the head servo for the next step, rad (after the
+        command lag ``head_tau_s``).
       prev_px: [2] the can's blob centre in the last image, px (the D-term of eqs. 18-19).
-      obs: [3] the last observation (P_hat, alpha_hat, beta_hat), deg.
+      obs: [3] the observation the robot has now (P_hat, alpha_hat, beta_hat), deg: the image
+        of ``latency_steps`` frames ago.
+      pending: [latency_steps, 3] the newer observations still in the vision pipeline, oldest
+        first (the last row is the latest image's).
     """
 
     dyn: Any
@@ -52,6 +63,7 @@ class EnvState(NamedTuple):
     head_target: jax.Array
     prev_px: jax.Array
     obs: jax.Array
+    pending: jax.Array
 
 
 def dynamics_module(params: EnvParams) -> ModuleType:
@@ -169,7 +181,9 @@ def reset_to(pose: jax.Array, params: EnvParams, key: jax.Array | None = None
     dyn = dynamics_module(params).init(params, jnp.concatenate([base, head]))
     centre = vision.image_center(params)
     sensed = _sense(key, params, dyn, centre, jnp.zeros(3))
-    state = EnvState(dyn, jnp.int32(0), sensed.head_target, sensed.px, sensed.obs)
+    # The robot starts at rest: the pipeline holds copies of the first image's estimate.
+    pending = jnp.tile(sensed.obs, (params.latency_steps, 1))
+    state = EnvState(dyn, jnp.int32(0), sensed.head_target, sensed.px, sensed.obs, pending)
     return sensed.obs, state
 
 
@@ -205,6 +219,19 @@ def _outcome(params: EnvParams, q: jax.Array, sensed: vision.Sensed, t: jax.Arra
                 e_lon=err[0], e_lat=err[1])
 
 
+def _latest(params: EnvParams, state: EnvState) -> jax.Array:
+    """The newest estimate [3] in the pipeline (the sensor's own memory, e.g. the last beta)."""
+    return state.pending[-1] if params.latency_steps else state.obs
+
+
+def _deliver(params: EnvParams, state: EnvState, fresh: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Pushes the new image's estimate into the pipeline; returns (the delivered obs, pending)."""
+    if not params.latency_steps:
+        return fresh, state.pending
+    queue = jnp.concatenate([state.pending, fresh[None]])
+    return queue[0], queue[1:]
+
+
 def step(
     key: jax.Array, state: EnvState, v_rot_deg_s: jax.Array, params: EnvParams
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
@@ -227,7 +254,11 @@ def step(
     v_rot = jnp.deg2rad(jnp.asarray(v_rot_deg_s, float))
     command = jnp.concatenate([jnp.stack([v_trans, v_rot]), state.head_target])
     dyn = dynm.step(params, state.dyn, command)
-    sensed = _sense(key, params, dyn, state.prev_px, state.obs)
+    sensed = _sense(key, params, dyn, state.prev_px, _latest(params, state))
+    obs, pending = _deliver(params, state, sensed.obs)
+    head_target, _ = first_order(state.head_target, sensed.head_target, params.dt,
+                                 params.head_tau_s)
+    sensed = sensed._replace(obs=obs, head_target=head_target)
     t = state.t + 1
     q = dynm.pose(params, dyn)
     out = _outcome(params, q, sensed, t)
@@ -238,7 +269,7 @@ def step(
         failure_reason=out["failure_reason"], can_visible=sensed.can_visible,
         e_lon=out["e_lon"], e_lat=out["e_lat"],
     )
-    new_state = EnvState(dyn, t, sensed.head_target, sensed.px, sensed.obs)
+    new_state = EnvState(dyn, t, sensed.head_target, sensed.px, sensed.obs, pending)
     return sensed.obs, new_state, out["reward"], out["terminated"], out["truncated"], info
 
 

@@ -11,7 +11,10 @@ docs/conventions.md)::
 
 The base moves along the exact arc of constant (v_trans, v_rot) over one control period, which is
 the solution of eq. (14) written in Cartesian coordinates; the head is a servo that turns toward
-its target at no more than its slew rate and stays inside its range.
+its target at no more than its slew rate and stays inside its range. With ``base_tau_s > 0`` the
+drive follows the velocity command through a first-order lag (``lag.first_order``, the momentum
+the paper names in Section IV-A) and the arc is driven at the lagged velocities' mean over the
+period; with 0 (the default) it is the command itself.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax.envs.geometry import head_limits, mount_camera_pose, wrap_angle
+from qran_jax.envs.lag import first_order
 
 if TYPE_CHECKING:
     from qran_jax.envs.params import EnvParams
@@ -32,9 +36,12 @@ class KinematicState(NamedTuple):
 
     Attributes:
       q: [5] float, (x m, y m, theta rad, pan rad, tilt rad); theta is kept in (-pi, pi].
+      vel: [2] float, the drive's actual (v_trans m/s, v_rot rad/s) at the end of the last period
+        (equal to the last command without lag; zero at rest).
     """
 
     q: jax.Array
+    vel: jax.Array
 
 
 def init(params: EnvParams, pose: jax.Array) -> KinematicState:
@@ -42,7 +49,8 @@ def init(params: EnvParams, pose: jax.Array) -> KinematicState:
     pose = jnp.asarray(pose, float)
     lo, hi = head_limits(params)
     head = jnp.clip(pose[3:], lo, hi)
-    return KinematicState(jnp.concatenate([pose[:2], wrap_angle(pose[2:3]), head]))
+    q = jnp.concatenate([pose[:2], wrap_angle(pose[2:3]), head])
+    return KinematicState(q, jnp.zeros(2, q.dtype))
 
 
 def _arc(xy_theta: jax.Array, v: jax.Array, w: jax.Array, dt: jax.Array) -> jax.Array:
@@ -77,8 +85,9 @@ def step(params: EnvParams, dyn: KinematicState, command: jax.Array) -> Kinemati
     Returns:
       The state after ``params.dt`` seconds.
     """
-    base = _arc(dyn.q[:3], command[0], command[1], params.dt)
-    return KinematicState(jnp.concatenate([base, _head(params, dyn.q[3:], command[2:])]))
+    vel, mean = first_order(dyn.vel, command[:2], params.dt, params.base_tau_s)
+    base = _arc(dyn.q[:3], mean[0], mean[1], params.dt)
+    return KinematicState(jnp.concatenate([base, _head(params, dyn.q[3:], command[2:])]), vel)
 
 
 def pose(params: EnvParams, dyn: KinematicState) -> jax.Array:

@@ -19,6 +19,10 @@ DYNAMICS = ("kinematic", "mjx")
 SENSINGS = ("ideal", "camera")
 
 _OWN = "EnvParams"
+MAX_LATENCY_STEPS = 50
+# The drive servos' time constant written into assets/docking.xml (kv = mass / tau,
+# docs/simulation-mjx.md); tests/test_envs_mjx.py checks the XML against it.
+MJX_DRIVE_TAU_S = 0.2
 
 
 def _check_interval(name: str, value: Any, lo: float, hi: float) -> None:
@@ -74,6 +78,17 @@ class EnvParams:
       gripper_reach_m: gripper centre ahead of the drive axle, m.
       cam_height_m: camera optical-centre height above the floor, m.
       front_offset_m: front of the body ahead of the axle, m (collision with the table edge).
+      latency_steps: vision latency, control periods: the controller (and the task rules, which
+        read the robot's own estimates) get the observation of this many frames ago; 0 = none.
+      head_tau_s: first-order lag, s, between the servo's pan-tilt command (eqs. 18-19) and the
+        target the head moves to, in both bases; 0 = none.
+      base_tau_s: first-order lag, s, between the velocity command and the drive's motion in the
+        kinematic base; 0 = none. The MJX base's lag is its actuators' (``MJX_DRIVE_TAU_S``), so
+        with ``dynamics = "mjx"`` only 0 or that value is accepted.
+      stripe_width_m: width of the red stripe on the table top, from the edge toward the can, m;
+        0 = a line. A band seen up close spans many pixel rows, and where the image border cuts
+        it the least-squares slope of eq. (16) over all its pixels is biased.
+      n_stripe_rows: sample rows across the stripe's width (static), each of ``n_stripe``.
     """
 
     dynamics: str = "kinematic"
@@ -117,6 +132,11 @@ class EnvParams:
     gripper_reach_m: float = 0.30
     cam_height_m: float = 1.15
     front_offset_m: float = 0.235
+    latency_steps: int = 0
+    head_tau_s: float = 0.0
+    base_tau_s: float = 0.0
+    stripe_width_m: float = 0.0
+    n_stripe_rows: int = 1
 
     def __post_init__(self) -> None:
         check_choice(_OWN, "dynamics", self.dynamics, DYNAMICS)
@@ -125,6 +145,9 @@ class EnvParams:
         for name in ("camera_width", "camera_height", "n_can_heights", "n_can_angles"):
             check_int(_OWN, name, getattr(self, name), 1)
         check_int(_OWN, "n_stripe", self.n_stripe, 2)
+        check_int(_OWN, "latency_steps", self.latency_steps, 0, MAX_LATENCY_STEPS)
+        check_int(_OWN, "n_stripe_rows", self.n_stripe_rows, 1, 16)
+        self._check_mjx_drive()
         self._check_numbers()
         _check_interval("position_angle_range_deg", self.position_angle_range_deg, -90.0, 90.0)
         _check_interval("heading_offset_range_deg", self.heading_offset_range_deg, -90.0, 90.0)
@@ -141,12 +164,22 @@ class EnvParams:
         for name in positive:
             check_range(_OWN, name, getattr(self, name), 0.0, lo_open=True)
         for name in ("start_distance_jitter_m", "k_pp", "k_pt", "k_dp", "k_dt", "pixel_noise_px",
-                     "can_to_edge_m"):
+                     "can_to_edge_m", "head_tau_s", "base_tau_s", "stripe_width_m"):
             check_range(_OWN, name, getattr(self, name), 0.0)
         check_range(_OWN, "dropout_prob", self.dropout_prob, 0.0, 1.0, hi_open=True)
         check_range(_OWN, "fov_deg", self.fov_deg, 0.0, 180.0, lo_open=True, hi_open=True)
         for name in ("reward_goal", "reward_failure", "reward_step"):
             check_range(_OWN, name, getattr(self, name))
+
+    def _check_mjx_drive(self) -> None:
+        """Under MJX the drive lag is the XML's; any other ``base_tau_s`` would be ignored."""
+        tau = self.base_tau_s
+        if self.dynamics == "mjx" and isinstance(tau, int | float) and tau not in (
+                0.0, MJX_DRIVE_TAU_S):
+            raise ValueError(
+                f"{_OWN}.base_tau_s = {tau!r} with dynamics = 'mjx': the MJX base's drive lag is "
+                f"its actuators' ({MJX_DRIVE_TAU_S} s, assets/docking.xml); allowed: 0 or "
+                f"{MJX_DRIVE_TAU_S}, or use dynamics = 'kinematic'")
 
     @property
     def can_center_z(self) -> jax.Array:
@@ -172,7 +205,7 @@ class EnvParams:
 
 _META = (
     "dynamics", "sensing", "t_max", "camera_width", "camera_height", "n_can_heights",
-    "n_can_angles", "n_stripe",
+    "n_can_angles", "n_stripe", "latency_steps", "n_stripe_rows",
 )
 jax.tree_util.register_dataclass(
     EnvParams,

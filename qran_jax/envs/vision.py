@@ -216,10 +216,17 @@ def can_points(params: EnvParams, cam_pos: jax.Array) -> jax.Array:
 
 
 def stripe_points(params: EnvParams) -> jax.Array:
-    """Samples along the red stripe on the table edge, [n_stripe, 3], m."""
+    """Samples on the red stripe along the table edge, [n_stripe_rows * n_stripe, 3], m.
+
+    The stripe lies on the table top: ``n_stripe`` samples along its length (y) in each of
+    ``n_stripe_rows`` rows across its width, from the edge (x = -can_to_edge) toward the can.
+    With the default width 0 and one row it is the edge line itself.
+    """
     y = params.stripe_length_m * _centred_grid(params.n_stripe)
-    x = jnp.full_like(y, -params.can_to_edge_m)
-    return jnp.stack([x, y, jnp.full_like(y, params.table_height_m)], axis=1)
+    across = params.stripe_width_m * (_centred_grid(params.n_stripe_rows) + 0.5)
+    x = -params.can_to_edge_m + across
+    xy = jnp.stack(jnp.broadcast_arrays(x[:, None], y[None, :]), axis=-1).reshape(-1, 2)
+    return jnp.concatenate([xy, jnp.full_like(xy[:, :1], params.table_height_m)], axis=1)
 
 
 def sense_camera(
