@@ -86,6 +86,82 @@ def _report_divergence(summary: list[dict], out) -> int:
     return 3
 
 
+FIGURES = ("policy",)  # `qran plot --figure` choices
+
+
+def _plot(args: argparse.Namespace) -> int:
+    """Draws a figure of a finished run from RUN_DIR/metrics.npz and RUN_DIR/config.json."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise UsageError(f"run directory {run_dir} not found")
+    for name in ("metrics.npz", "config.json"):
+        if not (run_dir / name).is_file():
+            raise UsageError(f"{run_dir / name} not found (written by `qran run`)")
+    with np.load(run_dir / "metrics.npz") as npz:
+        arrays = {k: npz[k] for k in npz.files if k.startswith("policy_")}
+    config_dict = json.loads((run_dir / "config.json").read_text())
+
+    from qran_jax import plots
+
+    missing = [n for n in plots.POLICY_ARRAYS if n not in arrays]
+    if missing:
+        raise UsageError(f"{run_dir / 'metrics.npz'} has no policy arrays ({', '.join(missing)}); "
+                         "rerun it with this version of `qran run`")
+    n_cond, n_seeds = arrays["policy_q_grid"].shape[:2]
+    if not 0 <= args.condition < n_cond:
+        raise UsageError(f"--condition {args.condition} out of range; allowed: 0 to {n_cond - 1}")
+    if n_seeds == 0:
+        raise UsageError(f"{run_dir} saved no Q grid (experiment.trajectory_seeds = 0)")
+    fig = plots.policy_figure(arrays, config_dict, args.condition, run_name=run_dir.name)
+    out = plots.save(fig, args.out or run_dir / "figures" / f"{args.figure}.png")
+    print(f"wrote {out}")
+    return 0
+
+
+def _probe(args: argparse.Namespace) -> int:
+    """Measures the action gap under the prior (docs/probes.md): probe.json and probe.npz."""
+    import time
+    from pathlib import Path
+
+    import jax
+
+    from qran_jax import config as cfg_mod
+    from qran_jax import value_probe
+
+    for flag, value in (("--trajectories", args.trajectories),
+                        ("--states-per-trajectory", args.states_per_trajectory)):
+        if value < 1:
+            raise UsageError(f"{flag} {value}: must be at least 1")
+    if args.seed is not None and not 0 <= args.seed < 2**31:
+        raise UsageError(f"--seed {args.seed}: allowed: 0 to {2**31 - 1}")
+    config = cfg_mod.load(args.config, list(args.set or []))
+    if config.sweep:
+        raise UsageError("probe measures one condition; remove the [sweep] table (use --set)")
+    out = Path(args.out) if args.out else Path("runs") / f"probe-{config.experiment.name}"
+    if out.exists() and not args.force:
+        raise UsageError(f"output directory {out} exists; pass --force to replace it")
+    seed = config.experiment.root_seed if args.seed is None else args.seed
+    start = time.perf_counter()
+    probe = jax.block_until_ready(value_probe.action_gaps(
+        config.env, config.controller, config.qlearning.actions, config.qlearning.gamma,
+        jax.random.key(seed), args.trajectories, args.states_per_trajectory))
+    summary = value_probe.summarize(probe, config.ran.err_threshold)
+    settings = {"trajectories": args.trajectories, "seed": seed,
+                "states_per_trajectory": args.states_per_trajectory,
+                "policy": "linear (eq. 15) on qlearning.actions, no exploration",
+                "wall_s": round(time.perf_counter() - start, 2), "versions": _versions()}
+    value_probe.write_probe(out, {"summary": summary, "config": config.to_dict(),
+                                  "probe": settings}, probe, force=args.force)
+    print(value_probe.console_table(summary))
+    print(f"wrote {out}/probe.json, probe.npz ({settings['wall_s']:.1f} s)")
+    return 0
+
+
 def _versions() -> dict[str, str]:
     import jax
     import mujoco
@@ -111,6 +187,28 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress lines")
     run.add_argument("--json", action="store_true", help="also print summary.json to stdout")
     run.set_defaults(func=_run)
+
+    plot = sub.add_parser("plot", help="draw a figure of a finished run (RUN_DIR of `qran run`)")
+    plot.add_argument("run_dir", metavar="RUN_DIR", help="output directory of `qran run`")
+    plot.add_argument("--figure", choices=FIGURES, required=True,
+                      help="policy: greedy action and Q difference over (alpha_hat, beta_hat)")
+    plot.add_argument("--condition", type=int, default=0, help="condition index (default 0)")
+    plot.add_argument("--out", help="image file (default RUN_DIR/figures/<figure>.png)")
+    plot.set_defaults(func=_plot)
+
+    probe = sub.add_parser("probe", help="action gap Q(s,a) - Q(s,a') under the prior "
+                           "controller (docs/probes.md)")
+    probe.add_argument("config", help="path to a TOML config (see configs/)")
+    probe.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                       help="override one config value (repeatable), e.g. --set env.sensing=ideal")
+    probe.add_argument("--trajectories", type=int, default=32, metavar="N",
+                       help="start poses rolled out under the prior (default 32)")
+    probe.add_argument("--states-per-trajectory", type=int, default=9, metavar="S",
+                       help="states recorded along each episode (default 9)")
+    probe.add_argument("--seed", type=int, help="PRNG seed (default experiment.root_seed)")
+    probe.add_argument("--out", help="output directory (default runs/probe-<experiment.name>)")
+    probe.add_argument("--force", action="store_true", help="replace an existing output directory")
+    probe.set_defaults(func=_probe)
 
     demo = sub.add_parser("demo", help="small self-contained demonstrations")
     demo_sub = demo.add_subparsers(dest="demo", metavar="DEMO", required=True)

@@ -5,10 +5,12 @@ product) grouped so that conditions differing only in traced fields share one co
 (``Group``). For each group the program builds the per-agent ``Setup`` rows (condition x seed),
 pads and shards them over every device, initializes the agents, trains them in compiled chunks
 with a progress line between chunks (a callback inside the vmapped scan would run once per seed),
-and evaluates every named controller from the shared start poses. ``run(config)`` does all of it.
+and evaluates every named controller from the shared start poses, then probes the trained
+Q-functions (``policy_probe``). ``run(config)`` does all of it.
 
-The jitted batch functions (``init_batch``, ``chunk_batch``, ``eval_batch``) are module-level, so
-each static shape compiles once per process whatever the number of programs built.
+The jitted batch functions (``init_batch``, ``chunk_batch``, ``eval_batch``, ``outside_batch``,
+``probe_batch``) are module-level, so each static shape compiles once per process whatever the
+number of programs built.
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax import sharding
+from qran_jax import policy_probe, sharding
 from qran_jax.agent import (
+    TRAJ_FIELDS,
     Agent,
     Condition,
     EpisodeLog,
@@ -89,6 +92,32 @@ def eval_batch(setups: Setup, nets, priors, n_poses: int, which: str, record: bo
     return jax.vmap(one)(setups, nets, priors)
 
 
+@jax.jit
+def outside_batch(setups: Setup, nets) -> jax.Array:
+    """[rows] share of each agent's active neurons centred outside the input box."""
+    return jax.vmap(lambda s, n: policy_probe.centres_outside_box(s.cond.ran, n))(setups, nets)
+
+
+@functools.partial(jax.jit, static_argnames=("n_grid",))
+def probe_batch(setups: Setup, nets, alpha_deg, beta_deg, mask, n_grid: int):
+    """Q grid and greedy/prior agreement over visited states for every row.
+
+    Args:
+      setups, nets: [rows] setups and trained Q-networks.
+      alpha_deg, beta_deg, mask: [rows, N] visited alpha_hat, beta_hat (deg) and their mask.
+      n_grid: grid nodes per axis.
+
+    Returns:
+      (q [rows, G, G, A], agreement [rows], NaN where a row has no visited state).
+    """
+    def one(s, net, a, b, m):
+        c = s.cond
+        q, _, _ = policy_probe.q_grid(c.ran, net, c.q, c.env, n_grid)
+        return q, policy_probe.agreement(c.ran, net, c.q, c.env, c.controller, a, b, m)
+
+    return jax.vmap(one)(setups, nets, alpha_deg, beta_deg, mask)
+
+
 class Progress:
     """Prints one line per training chunk: episodes done, agent steps/s, elapsed, ETA."""
 
@@ -105,12 +134,22 @@ class Progress:
               f"| ETA {eta:6.1f}s", file=self.stream, flush=True)
 
 
+# The probe arrays and what their leading axis counts (``Program.probe``; docs/outputs.md).
+PROBE_AXES = {"q_grid": "trajectory_seeds", "agreement": "trajectory_seeds",
+              "centres_outside": "seeds", "grid_alpha_deg": "conditions",
+              "grid_beta_deg": "conditions"}
+
+
 class GroupResult(NamedTuple):
-    """Host arrays for the agents of one compile group, leading axis = agent (condition-major)."""
+    """Host arrays for the agents of one compile group, leading axis = agent (condition-major).
+
+    ``probe`` is ``Program.probe``'s dict (leading axes in ``PROBE_AXES``).
+    """
 
     log: EpisodeLog
     outcomes: dict[str, Outcome]
     trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
+    probe: dict[str, np.ndarray]
 
 
 class Results(NamedTuple):
@@ -121,13 +160,17 @@ class Results(NamedTuple):
       ``train``: ``EpisodeLog`` of [C, S, E] arrays;
       ``eval``: controller name -> ``Outcome`` of [C, S, P] arrays;
       ``trajectories``: controller name -> ([C, T, P, L, F] float32, [C, T, P, L] bool mask);
-      ``labels``: one dict per condition with its sweep values.
+      ``labels``: one dict per condition with its sweep values;
+      ``probe``: the trained Q-functions probed (``Program.probe``, G = ``policy_probe.GRID``,
+        A actions): ``q_grid`` [C, T, G, G, A], ``agreement`` [C, T], ``centres_outside``
+        [C, S], ``grid_alpha_deg`` and ``grid_beta_deg`` [C, G].
     """
 
     train: EpisodeLog
     eval: dict[str, Outcome]
     trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
     labels: list[dict[str, Any]]
+    probe: dict[str, np.ndarray]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,11 +245,8 @@ class Program:
         """
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
         k = min(exp.trajectory_seeds, exp.seeds)
-        rows = np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k)
-                               for c in range(len(group.conditions))])
         # The trajectory seeds' rows, gathered once for all controllers.
-        picked = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[rows]),
-                              sharding.gather((setups, agents.net, agents.prior_net))) if k else None
+        picked = self._trajectory_rows(group, (setups, agents.net, agents.prior_net)) if k else None
         outcomes, trajectories = {}, {}
         for which in exp.controllers:
             out, _ = eval_batch(setups, agents.net, agents.prior_net, exp.eval_poses, which, False)
@@ -216,15 +256,64 @@ class Program:
                 trajectories[which] = (np.asarray(traj), np.asarray(mask))
         return outcomes, trajectories
 
+    def _trajectory_rows(self, group: Group, tree):
+        """The rows of the first ``trajectory_seeds`` seeds of each condition, as device arrays."""
+        exp = self.experiment
+        k = min(exp.trajectory_seeds, exp.seeds)
+        rows = np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k)
+                               for c in range(len(group.conditions))])
+        return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[rows]), sharding.gather(tree))
+
+    def probe(self, group: Group, setups: Setup, agents: Agent,
+              trajectories: dict[str, tuple[np.ndarray, np.ndarray]],
+              n_grid: int = policy_probe.GRID) -> dict[str, np.ndarray]:
+        """Probes the trained Q-functions of the group (``policy_probe``).
+
+        Visited states are the alpha_hat, beta_hat columns of the recorded evaluation
+        trajectories of "linear" if it was evaluated, else of "qran" (none: agreement is NaN).
+
+        Returns:
+          ``centres_outside`` [agents] float32; ``q_grid`` [rows, G, G, A] and ``agreement``
+          [rows] float32 for the trajectory rows (as ``evaluate``); ``grid_alpha_deg`` and
+          ``grid_beta_deg`` [conditions, G] (see ``PROBE_AXES``).
+        """
+        exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
+        k = min(exp.trajectory_seeds, exp.seeds)
+        outside = sharding.gather(outside_batch(setups, agents.net))[:n_real]
+        axes = [policy_probe.grid_axes(c.env, n_grid) for c in group.conditions]
+        out = {"centres_outside": outside.astype(np.float32),
+               "grid_alpha_deg": np.stack([np.asarray(a) for a, _ in axes]),
+               "grid_beta_deg": np.stack([np.asarray(b) for _, b in axes])}
+        n_actions = len(group.conditions[0].q.actions)
+        if not k:
+            out["q_grid"] = np.zeros((0, n_grid, n_grid, n_actions), np.float32)
+            out["agreement"] = np.zeros((0,), np.float32)
+            return out
+        n_rows = k * len(group.conditions)
+        which = next((c for c in ("linear", "qran") if c in trajectories), None)
+        if which is None:
+            states = np.zeros((n_rows, 1, len(TRAJ_FIELDS)), np.float32)
+            mask = np.zeros((n_rows, 1), bool)
+        else:
+            traj, mask = trajectories[which]
+            states, mask = traj.reshape(n_rows, -1, traj.shape[-1]), mask.reshape(n_rows, -1)
+        alpha = states[..., TRAJ_FIELDS.index("alpha_deg")]
+        beta = states[..., TRAJ_FIELDS.index("beta_deg")]
+        q, agree = probe_batch(*self._trajectory_rows(group, (setups, agents.net)),
+                               alpha, beta, mask, n_grid)
+        out["q_grid"], out["agreement"] = np.asarray(q, np.float32), np.asarray(agree, np.float32)
+        return out
+
     def run_group(self, group: Group,
                   progress: Callable[[int, int], None] | None = None) -> GroupResult:
-        """Trains and evaluates all agents of one compile group."""
+        """Trains, evaluates and probes all agents of one compile group."""
         setups = self.setups(group)
         agents = self.train(group, setups, progress)
         outcomes, trajectories = self.evaluate(group, setups, agents)
+        probe = self.probe(group, setups, agents, trajectories)
         n_real = len(group.conditions) * self.experiment.seeds
         log = jax.tree.map(lambda x: x[:n_real], sharding.gather(agents.log))
-        return GroupResult(log, outcomes, trajectories)
+        return GroupResult(log, outcomes, trajectories, probe)
 
     def run(self, progress: bool = True) -> Results:
         """Runs every group and returns ``Results`` in the order of ``labels``."""
@@ -244,16 +333,18 @@ class Program:
 
 
 def _split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
-    """A group's agent-major arrays cut into one (log, outcomes, trajectories) per condition."""
+    """A group's agent-major arrays cut into per-condition (log, outcomes, trajectories, probe)."""
     k = min(exp.trajectory_seeds, exp.seeds)
     out = {}
     for j, i in enumerate(group.indices):
         rows = slice(j * exp.seeds, (j + 1) * exp.seeds)
+        cut = {"seeds": rows, "trajectory_seeds": slice(j * k, (j + 1) * k), "conditions": j}
         out[i] = (
             jax.tree.map(lambda x, r=rows: x[r], res.log),
             {c: jax.tree.map(lambda x, r=rows: x[r], o) for c, o in res.outcomes.items()},
             {c: (t[j * k:(j + 1) * k], m[j * k:(j + 1) * k])
              for c, (t, m) in res.trajectories.items()},
+            {name: v[cut[PROBE_AXES[name]]] for name, v in res.probe.items()},
         )
     return out
 
@@ -265,7 +356,13 @@ def _assemble(per_cond: dict[int, tuple], labels, controllers) -> Results:
     evals = {c: _stack([o[1][c] for o in order]) for c in controllers}
     trajs = {c: (np.stack([o[2][c][0] for o in order]), np.stack([o[2][c][1] for o in order]))
              for c in order[0][2]}
-    return Results(train, evals, trajs, list(labels))
+    # Action sets may differ between compile groups: Q grids are padded to the largest with NaN.
+    n_act = max(o[3]["q_grid"].shape[-1] for o in order)
+    grids = [np.pad(o[3]["q_grid"], [(0, 0)] * 3 + [(0, n_act - o[3]["q_grid"].shape[-1])],
+                    constant_values=np.nan) for o in order]
+    probe = {name: np.stack(grids if name == "q_grid" else [o[3][name] for o in order])
+             for name in order[0][3]}
+    return Results(train, evals, trajs, list(labels), probe)
 
 
 def build(config: Config) -> Program:

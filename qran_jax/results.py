@@ -64,6 +64,22 @@ def _train_summary(log) -> dict[str, Any]:
     }
 
 
+def _mean_or_none(x: np.ndarray) -> float | None:
+    """Mean of the finite entries of ``x``, or None where there is none."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else None
+
+
+def _probe_summary(probe: dict[str, np.ndarray], c: int) -> dict[str, Any]:
+    """Condition ``c``'s probe statistics: mean over seeds of the outside-box share, mean over
+    trajectory seeds of the greedy/prior agreement (None where undefined)."""
+    if not probe:
+        return {}
+    return {"centres_outside_box_mean": _mean_or_none(probe["centres_outside"][c]),
+            "policy_agreement_mean": _mean_or_none(probe["agreement"][c])}
+
+
 def json_safe(obj: Any) -> Any:
     """``obj`` with every non-finite float replaced by None (JSON has no NaN or Infinity)."""
     if isinstance(obj, dict):
@@ -84,7 +100,8 @@ def summarize(results: Results) -> list[dict[str, Any]]:
             "labels": labels,
             "eval": {name: _eval_summary(np.asarray(o.success[c]), np.asarray(o.steps[c]))
                      for name, o in results.eval.items()},
-            "train": _train_summary(type(results.train)(*(f[c] for f in results.train))),
+            "train": {**_train_summary(type(results.train)(*(f[c] for f in results.train))),
+                      **_probe_summary(results.probe, c)},
         })
     return json_safe(out)
 
@@ -99,7 +116,21 @@ def metrics_arrays(results: Results) -> dict[str, np.ndarray]:
         arrays[f"traj_{name}"] = traj.astype(np.float32)
         arrays[f"traj_{name}_mask"] = mask
     arrays["traj_fields"] = np.asarray(TRAJ_FIELDS)
+    if results.probe:
+        arrays.update(_probe_arrays(results.probe))
     return arrays
+
+
+def _probe_arrays(probe: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The ``policy_*`` arrays of metrics.npz; the grid axes are [G] when every condition shares
+    them (they differ only if the failure bounds are swept), else [C, G]."""
+    out = {"policy_q_grid": probe["q_grid"].astype(np.float32),
+           "policy_centres_outside": probe["centres_outside"].astype(np.float32),
+           "policy_agreement": probe["agreement"].astype(np.float32)}
+    for axis in ("alpha", "beta"):
+        grid = np.asarray(probe[f"grid_{axis}_deg"], np.float32)
+        out[f"policy_grid_{axis}_deg"] = grid[0] if (grid == grid[:1]).all() else grid
+    return out
 
 
 def _fmt(x: float, spec: str = ".2f") -> str:
