@@ -22,21 +22,18 @@ exits with status 2 and one line on stderr, and writes nothing.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
-import os
-import shutil
 import sys
-import tempfile
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import benchutil  # noqa: F401  (puts the repository on sys.path)
 
 from qran_jax import calibration as cal
+from qran_jax.atomic import atomic_dir
 
 DEFAULT_SEEDS, DEFAULT_POSES = 16, 64
 TOP = 10
@@ -44,32 +41,6 @@ TOP = 10
 
 def _log(msg: str) -> None:
     print(f"[calibrate] {msg}", file=sys.stderr, flush=True)
-
-
-@contextlib.contextmanager
-def atomic_dir(out: Path, force: bool, replace_self: bool = False) -> Iterator[Path]:
-    """Yields a temporary sibling directory that replaces ``out`` once the block has finished.
-
-    The swap follows ``qran_jax.results.write_run``: an interrupted block leaves no ``out`` and
-    no temporary directory. An existing ``out`` is replaced only with ``force`` (or
-    ``replace_self``, for re-rendering a directory in place).
-    """
-    if out.exists() and not (force or replace_self):
-        raise FileExistsError(f"output directory {out} exists; pass --force to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        yield tmp
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def render_markdown(payload: Mapping[str, Any]) -> str:
@@ -179,7 +150,7 @@ def write_outputs(out: Path, payload: Mapping[str, Any], force: bool,
     from qran_jax.results import json_safe
 
     names = ["calibration.json", "calibration.md"]
-    with atomic_dir(out, force, replace_self) as tmp:
+    with atomic_dir(out, force or replace_self) as tmp:
         (tmp / "calibration.json").write_text(json.dumps(json_safe(payload), indent=2))
         (tmp / "calibration.md").write_text(render_markdown(payload))
         (tmp / "figures").mkdir()

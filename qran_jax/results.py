@@ -7,9 +7,6 @@ is renamed into place at the end, so an interrupted run never leaves something t
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +14,7 @@ import numpy as np
 
 from qran_jax import stats
 from qran_jax.agent import TRAJ_FIELDS
+from qran_jax.atomic import atomic_dir
 from qran_jax.engine import Results
 
 
@@ -165,24 +163,9 @@ def write_run(out_dir: str | Path, config_dict: dict, results: Results, force: b
     Raises:
       FileExistsError: ``out_dir`` exists and ``force`` is false.
     """
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not force:
-        raise FileExistsError(f"output directory {out_dir} exists; pass --force to replace it")
     summary = summarize(results)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    try:
+    with atomic_dir(out_dir, force) as tmp:
         (tmp / "config.json").write_text(json.dumps({**config_dict, **(extra or {})}, indent=2))
         np.savez_compressed(tmp / "metrics.npz", **metrics_arrays(results))
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
-        if out_dir.exists():
-            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-            out_dir.rename(old)
-            tmp.rename(out_dir)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return summary

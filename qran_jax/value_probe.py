@@ -21,9 +21,6 @@ outputs and how to read them.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -34,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qran_jax import controllers, envs
+from qran_jax.atomic import atomic_dir
 from qran_jax.controllers import ControllerParams
 from qran_jax.envs import EnvParams, EnvState
 
@@ -326,24 +324,9 @@ def write_probe(out_dir: str | Path, document: dict[str, Any], probe: GapProbe,
     Raises:
       FileExistsError: ``out_dir`` exists and ``force`` is false.
     """
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not force:
-        raise FileExistsError(f"output directory {out_dir} exists; pass --force to replace it")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    try:
+    with atomic_dir(out_dir, force) as tmp:
         (tmp / "probe.json").write_text(json.dumps(document, indent=2, allow_nan=False))
         np.savez_compressed(tmp / "probe.npz", **probe_arrays(probe))
-        if out_dir.exists():
-            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-            out_dir.rename(old)
-            tmp.rename(out_dir)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def _fmt(x: float | None) -> str:
