@@ -22,7 +22,7 @@ from qran_jax import controllers, envs, qlearning, ran
 from qran_jax.config import Config, SupervisedConfig
 
 # fold_in tags that separate the random streams of one seed.
-TRAIN, DEMO, EVAL, POSES, FIRST_RESET, DEMO_RESET = 0, 1, 2, 3, 4, 5
+TRAIN, DEMO, EVAL, POSES, FIRST_RESET, DEMO_RESET, Q_INIT = 0, 1, 2, 3, 4, 5, 6
 TRAJ_FIELDS = ("x_mm", "y_mm", "theta_deg", "alpha_deg", "beta_deg", "v_rot_deg_s")
 
 
@@ -65,11 +65,15 @@ class EpisodeLog(NamedTuple):
 
 
 class Agent(NamedTuple):
-    """The carried state of one learner during training."""
+    """The carried state of one learner during training.
+
+    ``net`` is the Q-network (``qlearning.QNet``: a RAN, per-action RANs or an MLP); ``health``
+    counts what the health measures need (``qlearning.HealthLog``; it changes no other number).
+    """
 
     env_state: Any
     obs: jax.Array
-    net: ran.RANState
+    net: qlearning.QNet
     prior_net: ran.RANState
     steps: jax.Array
     episode: jax.Array
@@ -77,6 +81,7 @@ class Agent(NamedTuple):
     ep_steps: jax.Array
     diverged: jax.Array
     log: EpisodeLog
+    health: qlearning.HealthLog
 
 
 def needs_supervised(cond: Condition, evaluated: tuple[str, ...]) -> bool:
@@ -101,16 +106,33 @@ def _prior_action(cond: Condition, prior_net, obs, q: jax.Array) -> jax.Array:
     return controllers.to_discrete(v, jnp.asarray(cond.q.actions))
 
 
-def _log_episode(agent: Agent, done, success, net, n_episodes: int) -> EpisodeLog:
+def _log_episode(agent: Agent, done, success, stats: qlearning.NetStats,
+                 n_episodes: int) -> EpisodeLog:
     """Writes the finished episode's record at index ``agent.episode`` (nothing if not done)."""
     idx = jnp.where(done, agent.episode, n_episodes)  # out of range: dropped
     values = EpisodeLog(
         success=success, steps=agent.ep_steps + 1, ret=agent.ep_return,
-        neurons=net.count, examples=net.n_updates, saturated=net.saturated,
+        neurons=stats.neurons, examples=stats.examples, saturated=stats.saturated,
         diverged=agent.diverged,
     )
     return jax.tree.map(lambda buf, v: buf.at[idx].set(v.astype(buf.dtype), mode="drop"),
                         agent.log, values)
+
+
+def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward: jax.Array,
+           obs_next: jax.Array, term: jax.Array, trunc: jax.Array):
+    """Steps 4-10 of Section III on the transition, then the external decay tick at its end.
+
+    Returns:
+      (net, ``qlearning.LearnInfo``).
+    """
+    s_next = qlearning.learner_state(c.q, obs_next, c.env)
+    terminal = term | (trunc & (c.q.timeout == "terminal"))
+    net, linfo = qlearning.learn(c.ran, c.q, net, s, a, reward, s_next, terminal)
+    if c.ran.decay_unit == "external":
+        net = jax.lax.cond(term | trunc, lambda n: qlearning.advance(c.ran, c.q, n),
+                           lambda n: n, net)
+    return net, linfo
 
 
 def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
@@ -118,7 +140,7 @@ def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
     c = setup.cond
     key = jax.random.fold_in(jax.random.fold_in(setup.key, TRAIN), agent.steps)
     k_act, k_env = jax.random.split(key)
-    s = envs.learner_input(agent.obs, c.env)
+    s = qlearning.learner_state(c.q, agent.obs, c.env)
     q = qlearning.q_values(c.ran, agent.net, c.q, s)
     n_eps = agent.episode if c.q.epsilon_unit == "episode" else agent.steps
     eps = qlearning.exploration_rate(c.q, n_eps)
@@ -130,11 +152,10 @@ def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
         k_env, agent.env_state, v_rot, c.env
     )
     done = term | trunc
-    s_next = envs.learner_input(jnp.where(done, info["final_obs"], obs), c.env)
-    terminal = term | (trunc & (c.q.timeout == "terminal"))
-    net, linfo = qlearning.learn(c.ran, c.q, agent.net, s, a, reward, s_next, terminal)
-    if c.ran.decay_unit == "external":
-        net = jax.lax.cond(done, lambda n: ran.advance(c.ran, n), lambda n: n, net)
+    net, linfo = _learn(c, agent.net, s, a, reward, jnp.where(done, info["final_obs"], obs), term,
+                        trunc)
+    health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
+                                     qlearning.return_bounds(c.q, c.env))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
     ep_return = agent.ep_return + reward
     new = Agent(
@@ -143,7 +164,8 @@ def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
         ep_return=jnp.where(done, 0.0, ep_return), ep_steps=jnp.where(done, 0, agent.ep_steps + 1),
         diverged=diverged,
         log=_log_episode(agent._replace(ep_return=ep_return, diverged=diverged), done,
-                         info["goal"], net, n_episodes),
+                         info["goal"], qlearning.net_stats(c.q, net), n_episodes),
+        health=health,
     )
     active = agent.episode < n_episodes
     return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, agent)
@@ -181,17 +203,19 @@ def supervised_net(setup: Setup, needed: bool) -> ran.RANState:
 
 
 def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
-    """A fresh learner: empty Q-network (K = 0, Section III) and the first start pose."""
+    """A fresh learner: Q = 0 everywhere (an empty RAN, K = 0, Section III), first start pose."""
     obs, env_state = envs.reset(jax.random.fold_in(setup.key, FIRST_RESET), setup.cond.env)
     zeros = lambda dt: jnp.zeros((n_episodes,), dt)  # noqa: E731
     log = EpisodeLog(zeros(bool), zeros(jnp.int32), zeros(jnp.float32), zeros(jnp.int32),
                      zeros(jnp.int32), zeros(bool), zeros(bool))
+    c = setup.cond
     return Agent(
-        env_state=env_state, obs=obs, net=ran.init(setup.cond.ran),
+        env_state=env_state, obs=obs,
+        net=qlearning.init_net(c.ran, c.q, jax.random.fold_in(setup.key, Q_INIT)),
         prior_net=supervised_net(setup, needs_sup),
         steps=jnp.zeros((), jnp.int32), episode=jnp.zeros((), jnp.int32),
         ep_return=jnp.zeros((), jnp.float32), ep_steps=jnp.zeros((), jnp.int32),
-        diverged=jnp.zeros((), bool), log=log,
+        diverged=jnp.zeros((), bool), log=log, health=qlearning.init_health(),
     )
 
 
@@ -215,7 +239,7 @@ def controller_v_rot(setup: Setup, net, prior_net, obs: jax.Array, which: str) -
     """Rotational velocity (deg/s) of evaluated controller ``which`` ("linear", "ran", "qran")."""
     c = setup.cond
     if which == "qran":
-        q = qlearning.q_values(c.ran, net, c.q, envs.learner_input(obs, c.env))
+        q = qlearning.q_values(c.ran, net, c.q, qlearning.learner_state(c.q, obs, c.env))
         return jnp.asarray(c.q.actions)[qlearning.greedy_action(q)]
     return prior_v_rot(c, prior_net, obs, which)
 

@@ -46,7 +46,6 @@ def _demo_ran(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     """Runs an experiment config and writes config.json, metrics.npz and summary.json."""
     import json
-    from pathlib import Path
 
     import jax
 
@@ -58,20 +57,70 @@ def _run(args: argparse.Namespace) -> int:
     overrides = list(args.set or [])
     if args.seeds is not None:
         overrides.append(f"experiment.seeds={args.seeds}")
+    raw = cfg_mod.read(args.config)
+    if not raw:
+        raise UsageError(f"config file {args.config} is empty; give at least one section "
+                         "(e.g. [experiment]; configs/quickstart.toml is an example)")
     config = cfg_mod.load(args.config, overrides)
-    out = Path(args.out) if args.out else Path("runs") / config.experiment.name
+    _warn_versions(args.config, raw.get("versions"))
+    out, saver = _checkpointing(args, config.to_dict())
     if out.exists() and not args.force:
         raise UsageError(f"output directory {out} exists; pass --force to replace it")
-    res = engine.run(config, progress=not args.quiet)
+    res = engine.run(config, progress=not args.quiet, saver=saver)
     if jax.process_index() != 0:  # every host computed the gathered results; one writes them
         return 0
     summary = results.write_run(out, config.to_dict(), res, force=args.force,
                                 extra={"versions": _versions()})
+    if saver is not None:
+        saver.finish()
     print(results.console_table(summary))
     print(f"wrote {out}/config.json, metrics.npz, summary.json")
     if args.json:
         print(json.dumps(summary))
     return _report_divergence(summary, out)
+
+
+def _checkpointing(args: argparse.Namespace, config_dict: dict):
+    """(output directory, ``checkpoint.Saver`` or None) for ``--checkpoint-every``/``--resume``."""
+    import shutil
+    from pathlib import Path
+
+    from qran_jax import checkpoint
+
+    if args.checkpoint_every < 0:
+        raise UsageError(f"--checkpoint-every {args.checkpoint_every}: allowed: 0 (none) or more")
+    if args.resume:
+        directory, out = checkpoint.locate(args.resume, args.out)
+        return out, checkpoint.Saver(directory, config_dict, args.checkpoint_every, resume=True)
+    out = Path(args.out) if args.out else Path("runs") / config_dict["experiment"]["name"]
+    directory = checkpoint.directory_for(out)
+    if (directory / checkpoint.STATE).exists() and not args.force:
+        raise UsageError(f"{directory} holds the checkpoint of an interrupted run; continue it "
+                         f"with --resume {directory}, or pass --force to start over")
+    shutil.rmtree(directory, ignore_errors=True)
+    if not args.checkpoint_every:
+        return out, None
+    return out, checkpoint.Saver(directory, config_dict, args.checkpoint_every)
+
+
+VERSION_KEYS = ("qran_jax", "jax", "mujoco", "backend")  # compared on a rerun of config.json
+
+
+def _warn_versions(path: str, saved) -> None:
+    """One warning line on stderr if config.json was written by other versions than these."""
+    if not isinstance(saved, dict):
+        return
+    now = _versions()
+    diff = [f"{k} {saved[k]} (now {now[k]})" for k in VERSION_KEYS
+            if k in saved and str(saved[k]) != now[k]]
+    if diff:
+        print(f"qran: warning: {_one_line(str(path))} was written with {', '.join(diff)}; the "
+              "rerun may not reproduce its numbers exactly", file=sys.stderr)
+
+
+def _one_line(text: str) -> str:
+    """``text`` with every line break and other unprintable character escaped."""
+    return "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
 
 
 def _report_divergence(summary: list[dict], out) -> int:
@@ -86,41 +135,35 @@ def _report_divergence(summary: list[dict], out) -> int:
     return 3
 
 
-FIGURES = ("policy",)  # `qran plot --figure` choices
+# `qran plot --figure` choices (plots.FIGURES; tests/test_report.py checks that they agree)
+FIGURES = ("learning", "neurons", "trajectories", "profiles", "policy", "sweep")
+CHECKPOINT_EVERY = 20  # `qran run --checkpoint-every` default, in training chunks
 
 
 def _plot(args: argparse.Namespace) -> int:
     """Draws a figure of a finished run from RUN_DIR/metrics.npz and RUN_DIR/config.json."""
-    import json
     from pathlib import Path
-
-    import numpy as np
-
-    run_dir = Path(args.run_dir)
-    if not run_dir.is_dir():
-        raise UsageError(f"run directory {run_dir} not found")
-    for name in ("metrics.npz", "config.json"):
-        if not (run_dir / name).is_file():
-            raise UsageError(f"{run_dir / name} not found (written by `qran run`)")
-    with np.load(run_dir / "metrics.npz") as npz:
-        arrays = {k: npz[k] for k in npz.files if k.startswith("policy_")}
-    config_dict = json.loads((run_dir / "config.json").read_text())
 
     from qran_jax import plots
 
-    missing = [n for n in plots.POLICY_ARRAYS if n not in arrays]
-    if missing:
-        raise UsageError(f"{run_dir / 'metrics.npz'} has no policy arrays ({', '.join(missing)}); "
-                         "rerun it with this version of `qran run`")
-    n_cond, n_seeds = arrays["policy_q_grid"].shape[:2]
-    if not 0 <= args.condition < n_cond:
-        raise UsageError(f"--condition {args.condition} out of range; allowed: 0 to {n_cond - 1}")
-    if n_seeds == 0:
-        raise UsageError(f"{run_dir} saved no Q grid (experiment.trajectory_seeds = 0)")
-    fig = plots.policy_figure(arrays, config_dict, args.condition, run_name=run_dir.name)
+    run_dir = Path(args.run_dir)
+    try:
+        fig = plots.draw(run_dir, args.figure, args.condition)
+    except plots.PlotError as err:
+        raise UsageError(str(err)) from None
     out = plots.save(fig, args.out or run_dir / "figures" / f"{args.figure}.png")
     print(f"wrote {out}")
     return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    """Runs every claim of Section V (configs/paper) and writes DIR/REPORT.md and its figures."""
+    from qran_jax import reproduce
+
+    try:
+        return reproduce.main(args)
+    except reproduce.ReproduceError as err:
+        raise UsageError(str(err)) from None
 
 
 def _probe(args: argparse.Namespace) -> int:
@@ -178,7 +221,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     run = sub.add_parser("run", help="train and evaluate Q-RAN as a TOML config says")
-    run.add_argument("config", help="path to a TOML config (see configs/)")
+    run.add_argument("config", help="path to a TOML config (see configs/) or a run's config.json")
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                      help="override one config value (repeatable), e.g. --set ran.eta0=0.1")
     run.add_argument("--seeds", type=int, help="shorthand for --set experiment.seeds=N")
@@ -186,12 +229,21 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--force", action="store_true", help="replace an existing output directory")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
     run.add_argument("--json", action="store_true", help="also print summary.json to stdout")
+    run.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="N",
+                     help="write OUT.ckpt/ after every N training chunks of a compile group and "
+                     f"when its training ends (default {CHECKPOINT_EVERY}; 0: no checkpoints)")
+    run.add_argument("--resume", metavar="DIR",
+                     help="continue the interrupted run of checkpoint DIR (OUT.ckpt, or OUT); "
+                     "the same CONFIG and --set options; output OUT unless --out")
     run.set_defaults(func=_run)
 
     plot = sub.add_parser("plot", help="draw a figure of a finished run (RUN_DIR of `qran run`)")
     plot.add_argument("run_dir", metavar="RUN_DIR", help="output directory of `qran run`")
     plot.add_argument("--figure", choices=FIGURES, required=True,
-                      help="policy: greedy action and Q difference over (alpha_hat, beta_hat)")
+                      help="learning: curves per episode; neurons: neurons and examples; "
+                      "trajectories: x, y of the evaluations; profiles: alpha, beta, v_rot and "
+                      "chattering; policy: greedy action and Q difference over (alpha_hat, "
+                      "beta_hat); sweep: success against each swept field")
     plot.add_argument("--condition", type=int, default=0, help="condition index (default 0)")
     plot.add_argument("--out", help="image file (default RUN_DIR/figures/<figure>.png)")
     plot.set_defaults(func=_plot)
@@ -209,6 +261,34 @@ def _parser() -> argparse.ArgumentParser:
     probe.add_argument("--out", help="output directory (default runs/probe-<experiment.name>)")
     probe.add_argument("--force", action="store_true", help="replace an existing output directory")
     probe.set_defaults(func=_probe)
+
+    rep = sub.add_parser("reproduce", help="run every claim of Section V (configs/paper) and "
+                         "write DIR/REPORT.md with figures and verdicts")
+    rep.add_argument("--seeds", type=int, help="seeds per condition (default: the configs', 256)")
+    rep.add_argument("--dynamics", choices=("kinematic", "mjx", "both"), default="kinematic",
+                     help="robot base (default kinematic; both: each claim on each)")
+    rep.add_argument("--profile", metavar="NAME",
+                     help="simulation profile for every claim (default: the configs', paper)")
+    rep.add_argument("--only", metavar="CLAIM[,CLAIM]",
+                     help="run only these claims (online-2m, no-bootstrap, layered-4m, "
+                     "action-set, basis); the report still lists every claim")
+    rep.add_argument("--root-seed", type=int, help="experiment.root_seed for every claim")
+    rep.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    rep.add_argument("--force", action="store_true",
+                     help="rerun into an existing DIR (replacing the selected claims' runs)")
+    rep.add_argument("--report-only", action="store_true",
+                     help="only redraw REPORT.md and the figures from DIR/runs")
+    rep.add_argument("--compile-cache", metavar="CACHE",
+                     help="JAX persistent compilation cache directory (default "
+                     "$QRAN_COMPILE_CACHE or ~/.cache/qran_jax/jax-cache)")
+    rep.add_argument("--no-compile-cache", action="store_true",
+                     help="do not use the persistent compilation cache")
+    rep.add_argument("--verbose", action="store_true", help="also a line per training chunk")
+    # Test hooks, not part of the interface: overrides applied to every claim's config, and
+    # another directory of claim configs.
+    rep.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help=argparse.SUPPRESS)
+    rep.add_argument("--config-dir", help=argparse.SUPPRESS)
+    rep.set_defaults(func=_reproduce)
 
     demo = sub.add_parser("demo", help="small self-contained demonstrations")
     demo_sub = demo.add_subparsers(dest="demo", metavar="DEMO", required=True)
@@ -233,7 +313,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.func(args)
     except (UsageError, ConfigError, FileNotFoundError, FileExistsError) as err:
-        print(f"qran: error: {err}", file=sys.stderr)
+        print(f"qran: error: {_one_line(str(err))}", file=sys.stderr)
         return 2
 
 

@@ -1,10 +1,12 @@
 """TOML experiment configs: stdlib ``tomllib`` into frozen, validated dataclasses.
 
-A config file has one table per section (``[experiment]``, ``[env]``, ``[ran]``, ``[qlearning]``,
-``[controller]``, ``[supervised]``, ``[supervised_ran]``) and an optional ``[sweep]`` table whose
+A config file (TOML, or the JSON ``config.json`` that ``qran run`` writes) has one table per
+section (``[experiment]``, ``[env]``, ``[ran]``, ``[qlearning]``, ``[controller]``,
+``[supervised]``, ``[supervised_ran]``) and an optional ``[sweep]`` table whose
 keys are ``"section.field"`` and whose values are lists: the experiment runs the cartesian product.
-Every key is checked: unknown keys, wrong types and out-of-range values raise ``ConfigError`` with
-one line naming the key and what is allowed.
+Every key is checked: unknown keys, wrong types, out-of-range and non-finite values raise
+``ConfigError`` with one line naming the key and what is allowed; every swept value is checked on
+top of the rest of its section.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import itertools
+import json
+import math
 import tomllib
 import typing
 from collections.abc import Mapping, Sequence
@@ -24,9 +28,13 @@ from qran_jax import qlearning, ran
 from qran_jax.controllers import ControllerParams
 from qran_jax.envs import EnvParams
 from qran_jax.envs.profiles import DEFAULT_PROFILE, PROFILES
-from qran_jax.validate import check_choice, check_int
+from qran_jax.validate import check_choice, check_int, check_range
 
 CONTROLLERS = ("linear", "ran", "qran")
+INT_RANGE = (-(2**31), 2**31 - 1)  # every integer field ends up in an int32 array or a shape
+# A sweep with at most this many conditions is checked combination by combination when loaded;
+# a larger one is checked by engine.build (which builds every condition before any JAX work).
+MAX_CHECKED_CONDITIONS = 10_000
 
 
 class ConfigError(ValueError):
@@ -90,6 +98,7 @@ class SupervisedConfig:
     def __post_init__(self) -> None:
         check_int("SupervisedConfig", "demo_steps", self.demo_steps, 1)
         check_int("SupervisedConfig", "epochs", self.epochs, 1)
+        check_range("SupervisedConfig", "output_scale", self.output_scale, 0.0, lo_open=True)
 
 
 jax.tree_util.register_dataclass(
@@ -145,24 +154,46 @@ def _suggest(key: str, allowed: Sequence[str]) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
+def _show(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, shortened to ``limit`` characters (a value may be a huge list)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**limit:
+        return "a huge integer"  # repr of an int over 4300 digits raises
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 5] + " ...]"
+
+
+def _finite(where: str, value: int | float) -> float:
+    """``value`` as a finite float, or ConfigError."""
+    try:
+        number = float(value)
+    except OverflowError:  # an int beyond the float range
+        number = math.inf
+    if not math.isfinite(number):
+        raise ConfigError(f"{where} = {_show(value)}: expected a finite number")
+    return number
+
+
 def _coerce(where: str, value: Any, hint: Any) -> Any:
-    """Checks a TOML value against a dataclass field's type hint; ints are accepted as floats."""
-    origin = typing.get_origin(hint)
-    if origin is tuple:
+    """Checks a TOML value against a dataclass field's type hint; ints are accepted as floats.
+
+    Floats must be finite (TOML has ``nan`` and ``inf``) and ints must fit in 32 bits.
+    """
+    if typing.get_origin(hint) is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where} = {value!r}: expected a list")
+            raise ConfigError(f"{where} = {_show(value)}: expected a list")
         (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
         return tuple(_coerce(where, v, item) for v in value)
-    if hint is float and isinstance(value, int | float) and not isinstance(value, bool):
-        return float(value)
-    if hint is bool and isinstance(value, bool):
-        return value
-    if hint is int and isinstance(value, int) and not isinstance(value, bool):
+    is_int = isinstance(value, int) and not isinstance(value, bool)
+    if hint is int and is_int and not INT_RANGE[0] <= value <= INT_RANGE[1]:
+        raise ConfigError(f"{where} = {_show(value)} is out of range; allowed: 32-bit integers")
+    if hint is float and (is_int or isinstance(value, float)):
+        return _finite(where, value)
+    if (hint is bool and isinstance(value, bool)) or (hint is int and is_int):
         return value
     if hint is str and isinstance(value, str):
         return value
     name = getattr(hint, "__name__", str(hint))
-    raise ConfigError(f"{where} = {value!r}: expected {name}")
+    raise ConfigError(f"{where} = {_show(value)}: expected {name}")
 
 
 def build_section(section: str, table: Mapping[str, Any]) -> Any:
@@ -204,7 +235,10 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
                 f"--set {item!r}: unknown section '{section}'{_suggest(section, list(SECTIONS))}; "
                 f"allowed: {', '.join(SECTIONS)}, sweep"
             )
-        raw.setdefault(section, {})[key] = _parse_value(text.strip())
+        table = raw.setdefault(section, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"[{section}] must be a table (it is set by --set {item!r})")
+        table[key] = _parse_value(text.strip())
     return raw
 
 
@@ -218,50 +252,97 @@ def _with_profile(table: Mapping[str, Any]) -> tuple[dict[str, Any], str]:
     return {**PROFILES[name], **table}, name
 
 
-def _check_sweep(table: Mapping[str, Any]) -> tuple[tuple[str, tuple[Any, ...]], ...]:
+def _check_sweep(table: Mapping[str, Any], parts: Mapping[str, Any]
+                 ) -> tuple[tuple[str, tuple[Any, ...]], ...]:
+    """The sweep axes; every value is checked on top of the rest of its (resolved) section."""
     axes = []
     for key, values in table.items():
         if key == "env.profile":
             raise ConfigError("[sweep] 'env.profile': profiles are not swept (the [env] keys "
                               "would override them); run each with --set env.profile=NAME")
         section, _, field = key.partition(".")
-        if section not in SWEEPABLE:
+        if section not in SWEEPABLE or not field:
             raise ConfigError(
-                f"[sweep] '{key}': sweeps take keys section.field with section in {', '.join(SWEEPABLE)}"
+                f"[sweep] {key!r}: sweeps take keys section.field with section in {', '.join(SWEEPABLE)}"
             )
         if not isinstance(values, list) or not values:
-            raise ConfigError(f"[sweep] '{key}' = {values!r}: expected a non-empty list of values")
-        for value in values:  # each value must be valid on its own
-            build_section(section, {field: value})
+            raise ConfigError(f"[sweep] {key!r} = {_show(values)}: expected a non-empty list of values")
+        base = dataclasses.asdict(parts[section])
+        for value in values:  # each value must be valid with the rest of its section
+            build_section(section, {**base, field: value})
         axes.append((key, tuple(values)))
     return tuple(axes)
 
 
-def from_dict(raw: Mapping[str, Any]) -> Config:
-    """Builds and validates a ``Config`` from a parsed TOML document."""
+def _check_tables(raw: Mapping[str, Any]) -> None:
+    """Every top-level key is a known section (or ``sweep``, ``versions``) holding a table."""
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"a config is a table of sections, not {type(raw).__name__}")
     for section in raw:
-        if section not in SECTIONS and section != "sweep":
+        if section not in SECTIONS and section not in ("sweep", "versions"):
             raise ConfigError(
                 f"unknown section [{section}]{_suggest(section, list(SECTIONS))}; "
                 f"allowed: {', '.join(SECTIONS)}, sweep"
             )
         if not isinstance(raw[section], dict):
             raise ConfigError(f"[{section}] must be a table")
+
+
+def from_dict(raw: Mapping[str, Any]) -> Config:
+    """Builds and validates a ``Config`` from a parsed TOML document or ``Config.to_dict()``.
+
+    A ``versions`` table (what ``qran run`` adds to config.json) is ignored here; see
+    ``saved_versions``.
+    """
+    _check_tables(raw)
     env_table, profile = _with_profile(raw.get("env", {}))
     parts = {name: build_section(name, env_table if name == "env" else raw.get(name, {}))
              for name in SECTIONS}
-    return Config(**parts, sweep=_check_sweep(raw.get("sweep", {})), env_profile=profile)
+    config = Config(**parts, sweep=_check_sweep(raw.get("sweep", {}), parts),
+                    env_profile=profile)
+    _check_combinations(config)
+    return config
 
 
-def load(path: str | Path, overrides: Sequence[str] = ()) -> Config:
-    """Reads a TOML config file, applies ``--set`` overrides and validates everything."""
+def _check_combinations(config: Config) -> None:
+    """Builds every condition of a sweep of at most ``MAX_CHECKED_CONDITIONS``, so that values
+    valid alone but not together (e.g. swept d_min and d_max) fail when the config is loaded."""
+    if math.prod(len(values) for _, values in config.sweep) > MAX_CHECKED_CONDITIONS:
+        return  # engine.build builds (and so checks) every condition before any JAX work
+    keys = [key for key, _ in config.sweep]
+    for combo in itertools.product(*(values for _, values in config.sweep)):
+        try:
+            conditions(dataclasses.replace(config, sweep=tuple(
+                (k, (v,)) for k, v in zip(keys, combo, strict=True))))
+        except ConfigError as err:
+            labels = ", ".join(f"{k} = {_show(v, 20)}" for k, v in zip(keys, combo, strict=True))
+            raise ConfigError(f"[sweep] {labels}: {err}") from None
+
+
+def read(path: str | Path) -> dict[str, Any]:
+    """The parsed document of a config file: TOML, or JSON if the name ends in ``.json``."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config file {path} is a directory; expected a .toml or .json file")
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (not valid UTF-8)") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot be read ({err.strerror})") from None
+    kind = "JSON" if path.suffix == ".json" else "TOML"
+    try:
+        return json.loads(text) if kind == "JSON" else tomllib.loads(text)
+    except (ValueError, RecursionError) as err:  # TOMLDecodeError and JSONDecodeError included
+        raise ConfigError(f"{path}: not valid {kind}: {err}") from None
+
+
+def load(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Reads a TOML (or config.json) file, applies ``--set`` overrides and validates everything."""
+    raw = read(path)
+    _check_tables(raw)
     return from_dict(apply_overrides(raw, overrides))
 
 

@@ -9,24 +9,25 @@ and evaluates every named controller from the shared start poses, then probes th
 Q-functions (``policy_probe``). ``run(config)`` does all of it.
 
 The jitted batch functions (``init_batch``, ``chunk_batch``, ``eval_batch``, ``outside_batch``,
-``probe_batch``) are module-level, so each static shape compiles once per process whatever the
-number of programs built.
+``probe_batch``, ``health_batch``) are module-level, so each static shape compiles once per
+process whatever the number of programs built.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import sys
 import time
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax import policy_probe, sharding
+from qran_jax import policy_probe, qlearning, sharding
 from qran_jax.agent import (
     TRAJ_FIELDS,
     Agent,
@@ -40,7 +41,10 @@ from qran_jax.agent import (
     needs_supervised,
     train_chunk,
 )
-from qran_jax.config import Config, ExperimentConfig, conditions
+from qran_jax.config import Config, ConfigError, ExperimentConfig, conditions
+
+if TYPE_CHECKING:
+    from qran_jax.checkpoint import Saver
 
 
 def _stack(trees: list) -> Any:
@@ -71,8 +75,14 @@ def with_keys(setup: Setup) -> Setup:
 
 @functools.partial(jax.jit, static_argnames=("n_episodes", "needs_sup"))
 def init_batch(setups: Setup, n_episodes: int, needs_sup: bool) -> Agent:
-    """``init_agent`` for every row of ``setups`` (raw keys)."""
-    return jax.vmap(lambda s: init_agent(with_keys(s), n_episodes, needs_sup))(setups)
+    """``init_agent`` for every row of ``setups`` (raw keys).
+
+    The episode return is carried in the default float dtype: ``init_agent`` makes it float32,
+    but in 64-bit mode (``Program.precision``) rewards are float64, and a scan's carry must keep
+    its dtype (a no-op otherwise).
+    """
+    agents = jax.vmap(lambda s: init_agent(with_keys(s), n_episodes, needs_sup))(setups)
+    return agents._replace(ep_return=agents.ep_return.astype(jnp.result_type(float)))
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps", "n_episodes"), donate_argnames="agents")
@@ -95,7 +105,15 @@ def eval_batch(setups: Setup, nets, priors, n_poses: int, which: str, record: bo
 @jax.jit
 def outside_batch(setups: Setup, nets) -> jax.Array:
     """[rows] share of each agent's active neurons centred outside the input box."""
-    return jax.vmap(lambda s, n: policy_probe.centres_outside_box(s.cond.ran, n))(setups, nets)
+    return jax.vmap(lambda s, n: policy_probe.centres_outside_box(s.cond.ran, n, s.cond.q))(
+        setups, nets)
+
+
+@functools.partial(jax.jit, static_argnames=("n_grid",))
+def health_batch(setups: Setup, nets, health, n_grid: int) -> dict[str, jax.Array]:
+    """``policy_probe.health`` of every row: [rows] measures and flags (``HEALTH_NAMES``)."""
+    return jax.vmap(lambda s, n, h: policy_probe.health(s.cond.ran, n, s.cond.q, s.cond.env, h,
+                                                        n_grid))(setups, nets, health)
 
 
 @functools.partial(jax.jit, static_argnames=("n_grid",))
@@ -137,7 +155,12 @@ class Progress:
 # The probe arrays and what their leading axis counts (``Program.probe``; docs/outputs.md).
 PROBE_AXES = {"q_grid": "trajectory_seeds", "agreement": "trajectory_seeds",
               "centres_outside": "seeds", "grid_alpha_deg": "conditions",
-              "grid_beta_deg": "conditions"}
+              "grid_beta_deg": "conditions", "return_bounds": "conditions"}
+# The health measures of ``policy_probe.health``, [agents] each, as probe arrays "health_<name>".
+HEALTH_NAMES = ("q_outside_grid", "max_abs_q", "q_outside_train", "max_abs_q_train", "failures",
+                "failure_insertions", "flag_centres_outside", "flag_q_outside", "flag_max_abs_q",
+                "flag_no_failure_insertion")
+PROBE_AXES.update({f"health_{name}": "seeds" for name in HEALTH_NAMES})
 
 
 class GroupResult(NamedTuple):
@@ -163,7 +186,8 @@ class Results(NamedTuple):
       ``labels``: one dict per condition with its sweep values;
       ``probe``: the trained Q-functions probed (``Program.probe``, G = ``policy_probe.GRID``,
         A actions): ``q_grid`` [C, T, G, G, A], ``agreement`` [C, T], ``centres_outside``
-        [C, S], ``grid_alpha_deg`` and ``grid_beta_deg`` [C, G].
+        [C, S], ``grid_alpha_deg`` and ``grid_beta_deg`` [C, G], ``return_bounds`` [C, 2] and
+        ``health_<name>`` [C, S] for each of ``HEALTH_NAMES``.
     """
 
     train: EpisodeLog
@@ -217,20 +241,94 @@ class Program:
         return chunk_batch(setups, agents, self.experiment.chunk_steps,
                            self.experiment.train_episodes)
 
+    @property
+    def needs_x64(self) -> bool:
+        """Some condition asks for float64 RAN buffers (``ran.dtype`` or ``supervised_ran.dtype``)."""
+        return any("float64" in (c.ran.dtype, c.supervised_ran.dtype)
+                   for g in self.groups for c in g.conditions)
+
+    def precision(self) -> contextlib.AbstractContextManager:
+        """JAX's 64-bit mode for the run if ``needs_x64``, else nothing (``run`` enters it)."""
+        return jax.enable_x64(True) if self.needs_x64 else contextlib.nullcontext()
+
+    def _check_x64(self) -> None:
+        """Float64 buffers without 64-bit mode would silently be float32: refuse."""
+        if self.needs_x64 and jax.dtypes.canonicalize_dtype(np.float64) != np.float64:
+            raise ConfigError("ran.dtype = 'float64' needs JAX's 64-bit mode: train inside "
+                              "`with program.precision():` (Program.run and qran run do)")
+
+    def max_chunks(self, group: Group) -> int:
+        """An upper bound on the chunks the group's training takes (every episode at t_max)."""
+        exp = self.experiment
+        steps = exp.train_episodes * (group.conditions[0].env.t_max + 1)
+        return -(-steps // exp.chunk_steps) + 1
+
     def train(self, group: Group, setups: Setup,
-              progress: Callable[[int, int], None] | None = None) -> Agent:
-        """Initializes and trains the group's agents until every one has finished its episodes."""
+              progress: Callable[[int, int], None] | None = None,
+              start: tuple[int, Agent] | None = None,
+              on_chunk: Callable[[int, Agent], None] | None = None) -> Agent:
+        """Initializes and trains the group's agents until every one has finished its episodes.
+
+        Args:
+          group, setups: the compile group and its (sharded) setups.
+          progress: called with (episodes done, agent steps) after every chunk.
+          start: (chunks already run, the agents after them) to continue from, e.g. a
+            checkpoint (``restore``), instead of fresh agents.
+          on_chunk: called with (chunks run, agents) after every chunk (checkpoints).
+        """
+        self._check_x64()
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
         n_ep = exp.train_episodes
-        agents = self.init(group, setups)
-        max_chunks = -(-n_ep * (group.conditions[0].env.t_max + 1) // exp.chunk_steps) + 1
-        for _ in range(max_chunks):
+        first, agents = start if start is not None else (0, self.init(group, setups))
+        for i in range(first, self.max_chunks(group)):
             if n_ep == 0 or np.asarray(agents.episode)[:n_real].min() >= n_ep:
                 break
             agents = self.chunk(setups, agents)
             if progress is not None:
                 progress(int(np.minimum(np.asarray(agents.episode)[:n_real], n_ep).sum()),
                          int(np.asarray(agents.steps)[:n_real].sum()))
+            if on_chunk is not None:
+                on_chunk(i + 1, agents)
+        return agents
+
+    def restore(self, group: Group, setups: Setup, leaves: list[np.ndarray]) -> Agent:
+        """The group's agents from a checkpoint's flattened carry of the real agents' rows.
+
+        Raises:
+          CheckpointError: the leaves do not fit this program's agents (count, shape, dtype).
+        """
+        from qran_jax.checkpoint import CheckpointError
+
+        shapes = jax.eval_shape(lambda s: self.init(group, s), setups)
+        expected = jax.tree.leaves(shapes)
+        n_real = len(group.conditions) * self.experiment.seeds
+        fits = len(leaves) == len(expected) and all(
+            x.shape == (n_real, *e.shape[1:]) and x.dtype == e.dtype
+            for x, e in zip(leaves, expected, strict=True))
+        if not fits:
+            raise CheckpointError("the checkpoint's agents do not fit this program (another "
+                                  "version of qran_jax?); start over with --force")
+        tree = jax.tree.unflatten(jax.tree.structure(shapes), leaves)
+        return sharding.shard(sharding.pad(tree, expected[0].shape[0]), sharding.seed_mesh())
+
+    def _train_saved(self, index: int, group: Group, setups: Setup,
+                     progress: Callable[[int, int], None] | None, saver: Saver) -> Agent:
+        """``train`` from the checkpoint's carry of group ``index`` (if any), saving as it goes."""
+        n_real = len(group.conditions) * self.experiment.seeds
+
+        def real_rows(agents: Agent) -> Callable[[], Agent]:
+            return lambda: jax.tree.map(lambda x: x[:n_real], sharding.gather(agents))
+
+        stored = saver.restored(index)
+        start = None if stored is None else (stored[0], self.restore(group, setups, stored[1]))
+        ran = [0 if start is None else start[0]]
+
+        def on_chunk(chunk: int, agents: Agent) -> None:
+            ran[0] = chunk
+            saver.after_chunk(index, chunk, real_rows(agents))
+
+        agents = self.train(group, setups, progress, start, on_chunk)
+        saver.group_trained(index, ran[0], real_rows(agents))
         return agents
 
     def evaluate(self, group: Group, setups: Setup, agents: Agent):
@@ -275,7 +373,7 @@ class Program:
         Returns:
           ``centres_outside`` [agents] float32; ``q_grid`` [rows, G, G, A] and ``agreement``
           [rows] float32 for the trajectory rows (as ``evaluate``); ``grid_alpha_deg`` and
-          ``grid_beta_deg`` [conditions, G] (see ``PROBE_AXES``).
+          ``grid_beta_deg`` [conditions, G]; ``_health``'s (see ``PROBE_AXES``).
         """
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
         k = min(exp.trajectory_seeds, exp.seeds)
@@ -283,7 +381,8 @@ class Program:
         axes = [policy_probe.grid_axes(c.env, n_grid) for c in group.conditions]
         out = {"centres_outside": outside.astype(np.float32),
                "grid_alpha_deg": np.stack([np.asarray(a) for a, _ in axes]),
-               "grid_beta_deg": np.stack([np.asarray(b) for _, b in axes])}
+               "grid_beta_deg": np.stack([np.asarray(b) for _, b in axes]),
+               **self._health(group, setups, agents, n_grid)}
         n_actions = len(group.conditions[0].q.actions)
         if not k:
             out["q_grid"] = np.zeros((0, n_grid, n_grid, n_actions), np.float32)
@@ -304,28 +403,54 @@ class Program:
         out["q_grid"], out["agreement"] = np.asarray(q, np.float32), np.asarray(agree, np.float32)
         return out
 
+    def _health(self, group: Group, setups: Setup, agents: Agent,
+                n_grid: int) -> dict[str, np.ndarray]:
+        """The health measures: ``health_<name>`` [agents] (``HEALTH_NAMES``) and
+        ``return_bounds`` [conditions, 2] (lo, hi of ``qlearning.return_bounds``)."""
+        n_real = len(group.conditions) * self.experiment.seeds
+        measures = sharding.gather(health_batch(setups, agents.net, agents.health, n_grid))
+        out = {f"health_{name}": np.asarray(measures[name])[:n_real] for name in HEALTH_NAMES}
+        out["return_bounds"] = np.stack([np.asarray(qlearning.return_bounds(c.q, c.env),
+                                                    np.float32) for c in group.conditions])
+        return out
+
     def run_group(self, group: Group,
-                  progress: Callable[[int, int], None] | None = None) -> GroupResult:
-        """Trains, evaluates and probes all agents of one compile group."""
+                  progress: Callable[[int, int], None] | None = None,
+                  saver: Saver | None = None, index: int = 0) -> GroupResult:
+        """Trains, evaluates and probes all agents of one compile group.
+
+        With a ``saver`` (``checkpoint.Saver``), training starts from its stored carry of group
+        ``index`` (the group's position in ``groups``) and writes checkpoints as it goes.
+        """
         setups = self.setups(group)
-        agents = self.train(group, setups, progress)
+        agents = (self.train(group, setups, progress) if saver is None
+                  else self._train_saved(index, group, setups, progress, saver))
         outcomes, trajectories = self.evaluate(group, setups, agents)
         probe = self.probe(group, setups, agents, trajectories)
         n_real = len(group.conditions) * self.experiment.seeds
         log = jax.tree.map(lambda x: x[:n_real], sharding.gather(agents.log))
         return GroupResult(log, outcomes, trajectories, probe)
 
-    def run(self, progress: bool = True) -> Results:
-        """Runs every group and returns ``Results`` in the order of ``labels``."""
+    def run(self, progress: bool = True, saver: Saver | None = None) -> Results:
+        """Runs every group and returns ``Results`` in the order of ``labels``.
+
+        The whole run is in JAX's 64-bit mode if some condition asks for float64 (``precision``).
+        With a ``saver`` (``checkpoint.Saver``) it resumes from and writes checkpoints.
+        """
+        with self.precision():
+            return self._run(progress, saver)
+
+    def _run(self, progress: bool, saver: Saver | None) -> Results:
+        """``run``'s body: every group in order, with one progress line per chunk."""
         exp = self.experiment
         bar = Progress(exp.name, self.n_agents * exp.train_episodes) if progress else None
         per_cond: dict[int, tuple] = {}
         done_before, steps_before = 0, 0
-        for group in self.groups:
+        for index, group in enumerate(self.groups):
             def report(eps, steps, _d=done_before, _s=steps_before):
                 bar.update(_d + eps, _s + steps)
 
-            res = self.run_group(group, report if bar else None)
+            res = self.run_group(group, report if bar else None, saver, index)
             done_before += len(group.indices) * exp.seeds * exp.train_episodes
             steps_before += int(res.log.steps.sum())
             per_cond.update(_split_group(res, group, exp))
@@ -385,6 +510,6 @@ def build(config: Config) -> Program:
     return Program(exp, tuple(labels for labels, _ in conds), groups)
 
 
-def run(config: Config, progress: bool = True) -> Results:
+def run(config: Config, progress: bool = True, saver: Saver | None = None) -> Results:
     """Runs every condition of ``config`` and returns ``Results`` (``build(config).run()``)."""
-    return build(config).run(progress)
+    return build(config).run(progress, saver)

@@ -4,7 +4,12 @@ Q(s, u) = w^T phi([s, u]) + b (eq. 2) is evaluated for every action u of the set
 ``n_grid x n_grid`` grid of (alpha_hat, beta_hat) spanning the failure bounds, with the inputs
 normalized exactly as the learner sees them (``envs.learner_input``). The greedy action (eq. 4)
 is compared with the prior's action, the linear controller of eq. (15) discretized onto A
-(``controllers.to_discrete``). All functions are pure and act on one agent; the engine vmaps them.
+(``controllers.to_discrete``). ``health`` gathers the learner's health measures (centres outside
+the input box, Q values outside the reachable return range, max |Q|, insertions at failures) and
+their flags. All functions are pure and act on one agent; the engine vmaps them.
+
+With ``qlearning.state = "alpha_beta_p"`` the Q grid is the P_hat = 0 slice (the goal distance);
+the health grid takes ``P_SLICES`` slices of P_hat over its range.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import jax.numpy as jnp
 from qran_jax import controllers, envs, qlearning, ran
 
 GRID = 41  # grid nodes per axis of the engine's probe (odd: alpha = beta = 0 is a node)
+P_SLICES = 5  # P_hat slices of the health grid when P_hat is in the learner's state
 
 
 def grid_axes(env_params: envs.EnvParams, n_grid: int) -> tuple[jax.Array, jax.Array]:
@@ -43,7 +49,7 @@ def _grid_obs(env_params: envs.EnvParams, n_grid: int) -> jax.Array:
 def q_at(ran_config: ran.RANConfig, net: ran.RANState, q_config: qlearning.QConfig,
          env_params: envs.EnvParams, obs: jax.Array) -> jax.Array:
     """Q(s, u) for every u in A (eq. 2) at observations ``obs`` [..., 3] (deg); returns [..., A]."""
-    s = envs.learner_input(obs, env_params)
+    s = qlearning.learner_state(q_config, obs, env_params)
     flat = s.reshape(-1, s.shape[-1])
     q = jax.vmap(lambda x: qlearning.q_values(ran_config, net, q_config, x))(flat)
     return q.reshape(s.shape[:-1] + (len(q_config.actions),))
@@ -107,16 +113,92 @@ def agreement(ran_config: ran.RANConfig, net: ran.RANState, q_config: qlearning.
     return jnp.where(n > 0, jnp.sum(same) / jnp.maximum(n, 1), jnp.nan).astype(jnp.float32)
 
 
-def centres_outside_box(ran_config: ran.RANConfig, net: ran.RANState) -> jax.Array:
+def centres_outside_box(ran_config: ran.RANConfig, net: qlearning.QNet,
+                        q_config: qlearning.QConfig | None = None) -> jax.Array:
     """Share of the active neurons whose centre has a coordinate outside the input box [0, 1]^D.
 
     Learner inputs are clipped to [0, 1] (``envs.learner_input``) and actions normalized to it,
     so such a centre has drifted (eq. 10's centre update) out of the region samples come from.
-    ``ran_config`` is taken for uniformity with the other probes (the centres carry D).
+    With one RAN per action the share is over the neurons of all of them. ``ran_config`` is
+    taken for uniformity with the other probes (the centres carry D).
 
     Returns:
-      Scalar float32 in [0, 1]; 0 when the network has no neuron.
+      Scalar float32 in [0, 1]; 0 when the network has no neuron; NaN for the MLP (no centres).
     """
     del ran_config
-    outside = jnp.any((net.centers < 0.0) | (net.centers > 1.0), axis=-1) & ran.active_mask(net)
-    return (jnp.sum(outside) / jnp.maximum(net.count, 1)).astype(jnp.float32)
+    if q_config is not None and q_config.approximator == "mlp":
+        return jnp.full((), jnp.nan, jnp.float32)
+    active = jnp.arange(net.centers.shape[-2]) < net.count[..., None]
+    outside = jnp.any((net.centers < 0.0) | (net.centers > 1.0), axis=-1) & active
+    return (jnp.sum(outside) / jnp.maximum(jnp.sum(net.count), 1)).astype(jnp.float32)
+
+
+def _health_obs(q_config: qlearning.QConfig, env_params: envs.EnvParams,
+                n_grid: int) -> jax.Array:
+    """[R, G, 3] observations (deg) of the health grid: the Q grid's, at every P_hat slice."""
+    obs = _grid_obs(env_params, n_grid)
+    if q_config.state != "alpha_beta_p":
+        return obs
+    lo, hi = env_params.tilt_range_deg
+    p = jnp.linspace(0.0, 1.0, P_SLICES) * (jnp.asarray(hi) - jnp.asarray(lo))
+    obs = jnp.broadcast_to(obs, (P_SLICES, *obs.shape)).at[..., 0].set(p[:, None, None])
+    return obs.reshape(-1, n_grid, 3)
+
+
+def q_health(ran_config: ran.RANConfig, net: qlearning.QNet, q_config: qlearning.QConfig,
+             env_params: envs.EnvParams, n_grid: int = GRID) -> tuple[jax.Array, jax.Array]:
+    """Max |Q(s, u)| and the share of Q(s, u) outside the return range, on the probe grid.
+
+    The grid is ``q_grid``'s (every action, ``P_SLICES`` slices of P_hat if it is in the state),
+    evaluated one alpha row at a time (``lax.map``), so the memory does not grow with G^2 K.
+
+    Returns:
+      (max_abs_q, share_outside), float32 scalars: NaN max if some Q is not finite;
+      ``qlearning.outside_range`` of ``qlearning.return_bounds`` decides "outside".
+    """
+    lo, hi = qlearning.return_bounds(q_config, env_params)
+
+    def row(obs_row):
+        q = q_at(ran_config, net, q_config, env_params, obs_row)
+        return jnp.max(jnp.abs(q)), jnp.sum(qlearning.outside_range(q, lo, hi))
+
+    rows = _health_obs(q_config, env_params, n_grid)
+    max_abs, n_out = jax.lax.map(row, rows)
+    total = rows.shape[0] * n_grid * len(q_config.actions)
+    return jnp.max(max_abs).astype(jnp.float32), (jnp.sum(n_out) / total).astype(jnp.float32)
+
+
+def health(ran_config: ran.RANConfig, net: qlearning.QNet, q_config: qlearning.QConfig,
+           env_params: envs.EnvParams, train: qlearning.HealthLog,
+           n_grid: int = GRID) -> dict[str, jax.Array]:
+    """The health measures of one trained learner and their flags.
+
+    Args:
+      ran_config, net, q_config, env_params: the trained Q-network and its condition.
+      train: the counters gathered during training.
+      n_grid: probe grid nodes per axis.
+
+    Returns:
+      ``q_outside_grid`` (share of grid Q values outside the return range), ``max_abs_q`` (on
+      the grid), ``q_outside_train`` (share of training steps with some Q(s, u) outside),
+      ``max_abs_q_train``, ``failures``, ``failure_insertions`` (int32), and bool flags:
+      ``flag_centres_outside`` (a centre outside the box), ``flag_q_outside`` (a grid or
+      training Q outside the range), ``flag_max_abs_q`` (max |Q|, grid or training, beyond
+      max(|lo|, |hi|) plus the tolerance, or not finite), ``flag_no_failure_insertion`` (a
+      growing RAN met failures but inserted no neuron at any of them; never for the baselines).
+    """
+    lo, hi = qlearning.return_bounds(q_config, env_params)
+    max_q, share = q_health(ran_config, net, q_config, env_params, n_grid)
+    limit = jnp.maximum(jnp.abs(lo), jnp.abs(hi)) + qlearning.RANGE_TOL * (hi - lo)
+    grows = q_config.approximator == "ran" and ran_config.growth == "ran"
+    return {
+        "q_outside_grid": share, "max_abs_q": max_q,
+        "q_outside_train": (train.q_outside / jnp.maximum(train.steps, 1)).astype(jnp.float32),
+        "max_abs_q_train": train.max_abs_q,
+        "failures": train.failures, "failure_insertions": train.failure_insertions,
+        "flag_centres_outside": centres_outside_box(ran_config, net, q_config) > 0,
+        "flag_q_outside": (share > 0) | (train.q_outside > 0),
+        "flag_max_abs_q": ~(max_q <= limit) | (train.max_abs_q > limit),
+        "flag_no_failure_insertion": jnp.asarray(grows) & (train.failures > 0)
+        & (train.failure_insertions == 0),
+    }

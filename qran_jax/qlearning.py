@@ -5,6 +5,14 @@ the discrete set A. The behaviour policy (eq. 3) is the prior controller's actio
 with probability epsilon; the target (eqs. 4-5) is greedy, so learning is off-policy and the prior
 only decides which samples are seen. All functions are pure and act on one agent; the experiment
 engine vmaps them over seeds.
+
+Variants beyond the paper (``QConfig``; each default is the paper's reading, docs/paper-notes.md):
+one network per action (``q_form``), P in the state (``state``), scaled rewards
+(``reward_scale``), and the non-growing baselines: a fixed RBF grid (``ran.growth``) and an MLP
+trained online with optax (``approximator``). The Q-network ("net") is then a ``ran.RANState``
+(joint), a ``ran.RANState`` whose leaves have a leading [A] axis (one RAN per action), or an
+``mlp_q.MLPState``; ``init_net``, ``q_values``, ``learn``, ``advance`` and ``net_stats`` take
+any of them.
 """
 
 from __future__ import annotations
@@ -15,13 +23,19 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from qran_jax import ran
-from qran_jax.validate import check_choice, check_range
+from qran_jax import envs, mlp_q, ran
+from qran_jax.validate import check_choice, check_int, check_range
 
 PRIORS = ("linear", "ran", "none")
 EPSILON_DECAYS = ("constant", "literal", "exponential")
 EPSILON_UNITS = ("episode", "step")
 TIMEOUTS = ("bootstrap", "terminal")
+Q_FORMS = ("joint", "per_action")
+STATES = ("alpha_beta", "alpha_beta_p")
+APPROXIMATORS = ("ran", "mlp")
+# Q values this share of the return range's width beyond either end count as outside it
+# (LMS may overshoot a target by a little without anything being wrong).
+RANGE_TOL = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +54,19 @@ class QConfig:
         controller of Section V-B) or "none" (greedy on Q: the "without bootstrapping" run).
       timeout: at t = t_max, "bootstrap" from the last state (a time limit is not a state of the
         task) or treat it as "terminal" (Table I lists it as a failure state).
+      q_form: "joint" (the paper: one network over x = [s, u], eq. 2) or "per_action" (one
+        network per action u over x = s; a sample of action u only ever changes u's network).
+      state: the learner's state s: "alpha_beta" (the paper, Section IV-C: [alpha, beta]) or
+        "alpha_beta_p" ([alpha, beta, P_hat], P_hat normalized by its range, 0..60 deg). The
+        network's input dimension follows (``input_dim``); ``ran.input_dim`` is not read.
+      reward_scale: multiplies every reward the learner sees (its targets, eq. 5), not the env's
+        rewards or returns; 1.0 is the paper.
+      approximator: "ran" (the paper's Q-RAN; ``ran.growth = "fixed_grid"`` gives the fixed-grid
+        baseline) or "mlp" (the baseline MLP of ``mlp_q``, trained by one optimizer step per
+        transition on the TD error, with the target from the same net).
+      mlp_hidden: hidden layer sizes of the MLP (static).
+      mlp_lr: the MLP optimizer's step size.
+      mlp_optimizer: "adam" or "sgd" (optax).
     """
 
     actions: tuple[float, ...] = (-8.0, 8.0)
@@ -50,6 +77,13 @@ class QConfig:
     epsilon_unit: str = "episode"
     prior: str = "linear"
     timeout: str = "bootstrap"
+    q_form: str = "joint"
+    state: str = "alpha_beta"
+    reward_scale: float = 1.0
+    approximator: str = "ran"
+    mlp_hidden: tuple[int, ...] = (64, 64)
+    mlp_lr: float = 1e-3
+    mlp_optimizer: str = "adam"
 
     def __post_init__(self) -> None:
         own = "QConfig"
@@ -66,12 +100,21 @@ class QConfig:
         check_choice(own, "epsilon_unit", self.epsilon_unit, EPSILON_UNITS)
         check_choice(own, "prior", self.prior, PRIORS)
         check_choice(own, "timeout", self.timeout, TIMEOUTS)
+        check_choice(own, "q_form", self.q_form, Q_FORMS)
+        check_choice(own, "state", self.state, STATES)
+        check_choice(own, "approximator", self.approximator, APPROXIMATORS)
+        check_choice(own, "mlp_optimizer", self.mlp_optimizer, mlp_q.OPTIMIZERS)
+        check_range(own, "reward_scale", self.reward_scale, 0.0, 1e6, lo_open=True)
+        check_range(own, "mlp_lr", self.mlp_lr, 0.0, 10.0, lo_open=True)
+        for size in self.mlp_hidden:
+            check_int(own, "mlp_hidden", size, 1, 4096)
 
 
 jax.tree_util.register_dataclass(
     QConfig,
-    data_fields=["gamma", "epsilon0"],
-    meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout"],
+    data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr"],
+    meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
+                 "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer"],
 )
 
 
@@ -82,6 +125,17 @@ class LearnInfo(NamedTuple):
     target: jax.Array
     inserted: jax.Array
     refused: jax.Array
+
+
+class NetStats(NamedTuple):
+    """Counters of a Q-network, summed over the per-action nets (``net_stats``)."""
+
+    neurons: jax.Array
+    examples: jax.Array
+    saturated: jax.Array
+
+
+QNet = ran.RANState | mlp_q.MLPState
 
 
 def exploration_rate(config: QConfig, n: jax.Array) -> jax.Array:
@@ -95,13 +149,119 @@ def action_features(config: QConfig) -> jax.Array:
     return (u - u.min()) / (u.max() - u.min())
 
 
-def q_values(
-    ran_config: ran.RANConfig, net: ran.RANState, config: QConfig, s: jax.Array
-) -> jax.Array:
+def state_dim(config: QConfig) -> int:
+    """Dimension m of the learner's state s: 2 ([alpha, beta], the paper) or 3 (with P_hat)."""
+    return 3 if config.state == "alpha_beta_p" else 2
+
+
+def input_dim(config: QConfig) -> int:
+    """Input dimension of one Q-network: m + 1 for x = [s, u] ("joint"), m per action."""
+    return state_dim(config) + (1 if config.q_form == "joint" else 0)
+
+
+def learner_state(config: QConfig, obs: jax.Array, env_params: envs.EnvParams) -> jax.Array:
+    """The learner's state s [..., m] in [0, 1] from observations (P_hat, alpha_hat, beta_hat).
+
+    [alpha, beta] normalized by the failure bounds (``envs.learner_input``, Section IV-C); with
+    ``state = "alpha_beta_p"`` also P_hat / 60 deg (the span of the tilt range: P = 80 - a_tilt
+    lies in [0, 60] deg), clipped to [0, 1].
+    """
+    s = envs.learner_input(obs, env_params)
+    if config.state == "alpha_beta":
+        return s
+    lo, hi = env_params.tilt_range_deg
+    p = jnp.clip(obs[..., :1] / (jnp.asarray(hi) - jnp.asarray(lo)), 0.0, 1.0)
+    return jnp.concatenate([s, p.astype(s.dtype)], axis=-1)
+
+
+def grid_centres(ran_config: ran.RANConfig, config: QConfig) -> tuple[jax.Array, jax.Array]:
+    """The fixed-grid baseline's neurons: a uniform grid over the state box [0, 1]^m.
+
+    ``ran.grid_per_dim`` nodes per state dimension (spacing h = 1 / (g - 1)); in the joint form
+    each node is repeated at every action's feature u. The width is ``kappa * h``, as eq. (9)
+    sets a new neuron's width to kappa times its distance to the nearest centre.
+
+    Returns:
+      (centres [N, input_dim], width []): N = g^m (per action) or A g^m (joint).
+    """
+    g, m = ran_config.grid_per_dim, state_dim(config)
+    axis = jnp.linspace(0.0, 1.0, g)
+    pts = jnp.stack(jnp.meshgrid(*([axis] * m), indexing="ij"), axis=-1).reshape(-1, m)
+    width = ran_config.kappa / (g - 1)
+    if config.q_form == "per_action":
+        return pts, width
+    u = action_features(config)
+    return jnp.concatenate(
+        [jnp.concatenate([pts, jnp.full((pts.shape[0], 1), ui)], axis=-1) for ui in u]), width
+
+
+def grid_size(ran_config: ran.RANConfig, config: QConfig) -> int:
+    """Neurons of one fixed-grid net: g^m per action net, A g^m for the joint net."""
+    per_net = ran_config.grid_per_dim ** state_dim(config)
+    return per_net * (len(config.actions) if config.q_form == "joint" else 1)
+
+
+def check_net(ran_config: ran.RANConfig, config: QConfig) -> None:
+    """Raises ValueError, naming the fields, if the fixed grid does not fit ``ran.capacity``.
+
+    A check across the [ran] and [qlearning] sections, so no single config class can make it;
+    ``init_net`` calls it (at trace time, before any step runs).
+    """
+    if config.approximator == "ran" and ran_config.growth == "fixed_grid" and (
+            grid_size(ran_config, config) > ran_config.capacity):
+        raise ValueError(
+            f"ran.growth = 'fixed_grid' with ran.grid_per_dim = {ran_config.grid_per_dim} needs "
+            f"{grid_size(ran_config, config)} neurons per net (qlearning.state = "
+            f"{config.state!r}, q_form = {config.q_form!r}); ran.capacity = "
+            f"{ran_config.capacity} is too small")
+
+
+def _init_ran(ran_config: ran.RANConfig, config: QConfig) -> ran.RANState:
+    """One RAN of the Q-function with the input dimension the state and form give."""
+    check_net(ran_config, config)
+    if ran_config.input_dim != input_dim(config):
+        ran_config = dataclasses.replace(ran_config, input_dim=input_dim(config))
+    if ran_config.growth == "fixed_grid":
+        centres, width = grid_centres(ran_config, config)
+        return ran.init_fixed(ran_config, centres, width)
+    return ran.init(ran_config)
+
+
+def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array) -> QNet:
+    """A fresh Q-network: all Q(s, u) = 0 (Section III; the empty RAN has K = 0 neurons).
+
+    Args:
+      ran_config: the RAN's hyperparameters (``capacity`` is per network).
+      config: form, state and approximator.
+      key: initializes the MLP's hidden layers (unused by the RAN).
+    """
+    n_actions = len(config.actions)
+    if config.approximator == "mlp":
+        out = 1 if config.q_form == "joint" else n_actions
+        return mlp_q.init(key, input_dim(config), config.mlp_hidden, out, config.mlp_optimizer)
+    net = _init_ran(ran_config, config)
+    if config.q_form == "joint":
+        return net
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n_actions, *jnp.shape(x))), net)
+
+
+def _joint_inputs(config: QConfig, s: jax.Array, dtype) -> jax.Array:
+    """[A, m + 1] the inputs x = [s, u] of every action (eq. 2)."""
+    u = action_features(config).astype(dtype)
+    return jnp.concatenate([jnp.broadcast_to(s, (u.shape[0], s.shape[-1])), u[:, None]], axis=-1)
+
+
+def q_values(ran_config: ran.RANConfig, net: QNet, config: QConfig, s: jax.Array) -> jax.Array:
     """Q(s, u) for every u in A (eq. 2). s: normalized state [m]; returns [A]."""
-    u = action_features(config).astype(net.centers.dtype)
-    xs = jnp.concatenate([jnp.broadcast_to(s, (u.shape[0], s.shape[-1])), u[:, None]], axis=-1)
-    return ran.predict_batch(ran_config, net, xs)
+    if config.approximator == "mlp":
+        if config.q_form == "per_action":
+            return mlp_q.apply(net.params, s)
+        xs = _joint_inputs(config, s, jnp.float32)
+        return jax.vmap(lambda x: mlp_q.apply(net.params, x)[0])(xs)
+    if config.q_form == "per_action":
+        s = s.astype(net.centers.dtype)
+        return jax.vmap(lambda n: ran.predict(ran_config, n, s))(net)
+    return ran.predict_batch(ran_config, net, _joint_inputs(config, s, net.centers.dtype))
 
 
 def greedy_action(q: jax.Array) -> jax.Array:
@@ -125,16 +285,40 @@ def td_target(
     return reward + jnp.where(terminal, 0.0, gamma * jnp.max(q_next))
 
 
+def _fit_sample(ran_config: ran.RANConfig, config: QConfig, net: QNet, s: jax.Array,
+                action: jax.Array, target: jax.Array) -> tuple[QNet, LearnInfo]:
+    """The network's step toward Q^t(s, a) (eqs. 6-10 for a RAN; one optax step for an MLP)."""
+    if config.approximator == "mlp":
+        if config.q_form == "per_action":
+            net, err = mlp_q.update(net, s, target, action, config.mlp_optimizer, config.mlp_lr)
+        else:
+            x = _joint_inputs(config, s, jnp.float32)[action]
+            net, err = mlp_q.update(net, x, target, 0, config.mlp_optimizer, config.mlp_lr)
+        no = jnp.zeros((), bool)
+        return net, LearnInfo(td_error=err, target=target, inserted=no, refused=no)
+    if config.q_form == "per_action":  # only action a's network sees the sample
+        one = jax.tree.map(lambda leaf: leaf[action], net)
+        one, info = ran.update(ran_config, one, s.astype(one.centers.dtype), target)
+        net = jax.tree.map(lambda leaf, new: leaf.at[action].set(new), net, one)
+    else:
+        u = action_features(config)[action].astype(net.centers.dtype)
+        x = jnp.concatenate([s.astype(net.centers.dtype), u[None]])
+        net, info = ran.update(ran_config, net, x, target)
+    return net, LearnInfo(
+        td_error=info.error, target=target, inserted=info.inserted, refused=info.refused
+    )
+
+
 def learn(
     ran_config: ran.RANConfig,
     config: QConfig,
-    net: ran.RANState,
+    net: QNet,
     s: jax.Array,
     action: jax.Array,
     reward: jax.Array,
     s_next: jax.Array,
     terminal: jax.Array,
-) -> tuple[ran.RANState, LearnInfo]:
+) -> tuple[QNet, LearnInfo]:
     """Steps 4-10 of Section III for one transition (s, a, r, s').
 
     The TD error of eq. (5) is the RAN's error on the sample (x = [s, a], Q^t(s, a)), so the RAN
@@ -146,13 +330,132 @@ def learn(
       net: the Q-network.
       s, s_next: normalized states [m].
       action: index into ``config.actions``.
-      reward: the reward of the transition.
+      reward: the env's reward of the transition; the learner sees ``reward_scale * reward``.
       terminal: s' is a goal or failure state (or a time-out with ``timeout="terminal"``).
     """
+    reward = reward * config.reward_scale
     target = td_target(reward, q_values(ran_config, net, config, s_next), config.gamma, terminal)
-    u = action_features(config)[action].astype(net.centers.dtype)
-    x = jnp.concatenate([s.astype(net.centers.dtype), u[None]])
-    net, info = ran.update(ran_config, net, x, target)
-    return net, LearnInfo(
-        td_error=info.error, target=target, inserted=info.inserted, refused=info.refused
+    return _fit_sample(ran_config, config, net, s, action, target)
+
+
+def advance(ran_config: ran.RANConfig, config: QConfig, net: QNet) -> QNet:
+    """Ticks the RAN decay schedules of eq. (11) once (``decay_unit="external"``); every net."""
+    if config.approximator == "mlp":
+        return net
+    if config.q_form == "per_action":
+        return jax.vmap(lambda n: ran.advance(ran_config, n))(net)
+    return ran.advance(ran_config, net)
+
+
+def net_stats(config: QConfig, net: QNet) -> NetStats:
+    """Neurons, training examples (updates) and saturation, summed over the per-action nets.
+
+    The MLP has no neurons to count and never saturates: it reports 0 and False.
+    """
+    if config.approximator == "mlp":
+        return NetStats(jnp.zeros((), jnp.int32), net.n_updates, jnp.zeros((), bool))
+    if config.q_form == "joint":
+        return NetStats(net.count, net.n_updates, net.saturated)
+    return NetStats(jnp.sum(net.count).astype(jnp.int32),
+                    jnp.sum(net.n_updates).astype(jnp.int32), jnp.any(net.saturated))
+
+
+def _geometric_sum(r: jax.Array, q: jax.Array) -> jax.Array:
+    """``r / (1 - q)``, the sum of ``r q^j`` over j >= 0, for 0 <= q <= 1 (+-inf or 0 at q = 1)."""
+    return jnp.where(q < 1.0, r / jnp.maximum(1.0 - q, 1e-30),
+                     jnp.where(r == 0.0, 0.0, jnp.sign(r) * jnp.inf))
+
+
+def return_bounds(config: QConfig, env_params: envs.EnvParams) -> tuple[jax.Array, jax.Array]:
+    """The range [lo, hi] of the discounted returns the learner's Q-values estimate.
+
+    The learner sees k r with k = ``reward_scale`` and r in {r_g (goal, terminal), r_f (failure,
+    terminal; also the time-out step), r_s (every other step)}, Table I: +1, -0.2, -0.001 and
+    gamma = 0.99. An episode whose L-th step (L >= 1) ends it with r_L has
+
+        G = sum_{t < L-1} gamma^t r_s + gamma^(L-1) r_L = (1 - w) c + w r_L,
+        c = r_s / (1 - gamma),  w = gamma^(L-1) in (0, 1],
+
+    a convex combination of c and r_L (an episode that never ends gives c). So
+
+        G in [min(c, r_g, r_f), max(c, r_g, r_f)]          (time-out ends the return).
+
+    Defaults: c = -0.1, G in [-0.2, 1] (not -0.2 - 0.001 / (1 - gamma) = -0.3: a long episode's
+    failure reward is discounted by the same w), the range with ``timeout = "terminal"`` and the
+    env's own (``value_probe``). With ``timeout = "bootstrap"`` a time-out gives r_f and the
+    return goes on from the last state. Time-outs are at least t_max steps apart, so writing
+    each one's reward as r_s + (r_f - r_s) adds at most (r_f - r_s) sum_j gamma^(j t_max) =
+    (r_f - r_s) / (1 - gamma^t_max) below (if r_f < r_s; above if not), the first at once:
+
+        lo = min(c, r_g, r_f) + min(0, r_f - r_s) / (1 - gamma^t_max),  hi likewise with max.
+
+    Defaults (t_max = 1000): [-0.3990, 1]; a time-out then a failure, -0.2 - 0.99 * 0.2 = -0.398,
+    comes close. All of it times k. At gamma = 1 the geometric sums are infinite (bounds +-inf).
+
+    Returns:
+      (lo, hi), float32 scalars, in the learner's (scaled) reward units.
+    """
+    k = config.reward_scale
+    r_g, r_f, r_s = (k * jnp.asarray(r, jnp.float32) for r in (
+        env_params.reward_goal, env_params.reward_failure, env_params.reward_step))
+    gamma = jnp.asarray(config.gamma, jnp.float32)
+    c = _geometric_sum(r_s, gamma)
+    lo, hi = jnp.minimum(jnp.minimum(c, r_g), r_f), jnp.maximum(jnp.maximum(c, r_g), r_f)
+    if config.timeout == "bootstrap":
+        repeat = gamma ** env_params.t_max
+        lo = lo + _geometric_sum(jnp.minimum(0.0, r_f - r_s), repeat)
+        hi = hi + _geometric_sum(jnp.maximum(0.0, r_f - r_s), repeat)
+    return lo, hi
+
+
+def outside_range(q: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """[...] bool: Q values more than ``RANGE_TOL * (hi - lo)`` outside [lo, hi]; NaN is not."""
+    tol = RANGE_TOL * (hi - lo)
+    return (q < lo - tol) | (q > hi + tol)
+
+
+class HealthLog(NamedTuple):
+    """Per-agent training counters of the learner's health (int32 unless noted).
+
+    Attributes:
+      steps: transitions learned from.
+      failures: of them, failure transitions (terminated, not the goal; time-outs excluded).
+      failure_insertions: neurons inserted on a failure transition (eq. 9).
+      q_outside: steps at which some Q(s, u) of the current state lay outside ``return_bounds``
+        (``outside_range``).
+      max_abs_q: float32, the largest finite |Q(s, u)| over those states.
+    """
+
+    steps: jax.Array
+    failures: jax.Array
+    failure_insertions: jax.Array
+    q_outside: jax.Array
+    max_abs_q: jax.Array
+
+
+def init_health() -> HealthLog:
+    """All counters at zero."""
+    zero = jnp.zeros((), jnp.int32)
+    return HealthLog(zero, zero, zero, zero, jnp.zeros((), jnp.float32))
+
+
+def update_health(health: HealthLog, q: jax.Array, failure: jax.Array, inserted: jax.Array,
+                  bounds: tuple[jax.Array, jax.Array]) -> HealthLog:
+    """The counters after one transition.
+
+    Args:
+      health: the counters so far.
+      q: [A] Q(s, u) of the transition's state, before the update.
+      failure: the transition ended in a failure state.
+      inserted: the update inserted a neuron.
+      bounds: (lo, hi) of ``return_bounds``.
+    """
+    one = lambda b: b.astype(jnp.int32)  # noqa: E731
+    finite_abs = jnp.where(jnp.isfinite(q), jnp.abs(q), 0.0)
+    return HealthLog(
+        steps=health.steps + 1,
+        failures=health.failures + one(failure),
+        failure_insertions=health.failure_insertions + one(failure & inserted),
+        q_outside=health.q_outside + one(jnp.any(outside_range(q, *bounds))),
+        max_abs_q=jnp.maximum(health.max_abs_q, jnp.max(finite_abs).astype(jnp.float32)),
     )

@@ -34,6 +34,8 @@ BASES = ("gaussian", "quadratic")
 WIDTH_FORMS = ("eq1", "eq7")
 QUADRATIC_FORMS = ("squared", "paper_eq13")
 CENTER_UPDATES = ("gradient", "paper_eq10")
+CENTER_STEPS = ("unbounded", "clipped", "none")
+GROWTHS = ("ran", "fixed_grid")
 NOVELTY_TESTS = ("abs", "signed")
 DECAYS = ("canonical", "literal", "exponential")
 DECAY_UNITS = ("update", "external")
@@ -62,6 +64,16 @@ class RANConfig:
         distance r in place of r^2, as eq. (13) is printed.
       center_update: "gradient" (LMS on 0.5 * error^2, consistent with the basis) or "paper_eq10"
         (eq. 10 as printed: ``eta * err * phi_k * w_k * (x - mu_k) / sigma_k``).
+      center_step: a variant beyond the paper, the bound on each centre's move of eq. (10):
+        "unbounded" (the paper: the step as computed), "clipped" (each move's Euclidean length
+        is cut to ``center_clip * sigma_k``, direction kept) or "none" (centres never move).
+      center_clip: the bound of ``center_step = "clipped"``, in widths sigma_k (normalized input
+        units per width).
+      growth: "ran" (the paper: neurons are inserted by eqs. 6/9) or "fixed_grid" (a non-growing
+        baseline: the neurons are given at ``init_fixed``, never inserted, and only the weights
+        and the bias learn by LMS; centres and widths stay fixed).
+      grid_per_dim: nodes per state dimension of the fixed grid (static; used by
+        ``qlearning.init_net`` when ``growth = "fixed_grid"``).
       novelty_test: "abs" inserts when ``|err| > err_threshold`` (Platt); "signed" when
         ``err > err_threshold`` (eq. 9 as printed).
       decay: "canonical": ``d = max(d_max e^{-n/tau}, d_min)`` and constant ``eta = eta0`` (Platt);
@@ -88,6 +100,10 @@ class RANConfig:
     width_form: str = "eq1"
     quadratic_form: str = "squared"
     center_update: str = "gradient"
+    center_step: str = "unbounded"
+    center_clip: float = 1.0
+    growth: str = "ran"
+    grid_per_dim: int = 5
     novelty_test: str = "abs"
     decay: str = "canonical"
     decay_unit: str = "update"
@@ -105,11 +121,15 @@ class RANConfig:
         check_range(own, "err_threshold", self.err_threshold, 0.0)
         check_range(own, "rho", self.rho, 0.0, lo_open=True)
         check_range(own, "kappa", self.kappa, 0.0, lo_open=True)
+        check_range(own, "center_clip", self.center_clip, 0.0, lo_open=True)
+        check_int(own, "grid_per_dim", self.grid_per_dim, 2)
         for name, choices in (
             ("basis", BASES),
             ("width_form", WIDTH_FORMS),
             ("quadratic_form", QUADRATIC_FORMS),
             ("center_update", CENTER_UPDATES),
+            ("center_step", CENTER_STEPS),
+            ("growth", GROWTHS),
             ("novelty_test", NOVELTY_TESTS),
             ("decay", DECAYS),
             ("decay_unit", DECAY_UNITS),
@@ -126,10 +146,11 @@ class RANConfig:
 
 jax.tree_util.register_dataclass(
     RANConfig,
-    data_fields=["eta0", "d_min", "d_max", "err_threshold", "rho", "kappa"],
+    data_fields=["eta0", "d_min", "d_max", "err_threshold", "rho", "kappa", "center_clip"],
     meta_fields=[
         "capacity", "input_dim", "tau", "basis", "width_form", "quadratic_form", "center_update",
-        "novelty_test", "decay", "decay_unit", "on_full", "dtype",
+        "center_step", "growth", "grid_per_dim", "novelty_test", "decay", "decay_unit",
+        "on_full", "dtype",
     ],
 )
 
@@ -240,6 +261,29 @@ def init(config: RANConfig) -> RANState:
     )
 
 
+def init_fixed(config: RANConfig, centers: jax.Array, widths: jax.Array) -> RANState:
+    """A network with given neurons (the fixed-grid baseline): N active slots, weights 0, b = 0.
+
+    Args:
+      config: hyperparameters; ``capacity`` must hold the N neurons (static shapes).
+      centers: [N, D] centres in normalized input units.
+      widths: [N] (or a scalar) widths sigma_k, normalized input units.
+
+    Raises:
+      ValueError: N exceeds ``capacity`` or the centres' dimension is not ``input_dim``.
+    """
+    state = init(config)
+    centers = jnp.asarray(centers, state.centers.dtype)
+    n, dim = centers.shape
+    if n > config.capacity or dim != config.input_dim:
+        raise ValueError(f"RANConfig: a fixed net of {n} neurons in {dim} dimensions needs "
+                         f"capacity >= {n} and input_dim = {dim}; got capacity = "
+                         f"{config.capacity}, input_dim = {config.input_dim}")
+    widths = jnp.broadcast_to(jnp.asarray(widths, state.widths.dtype), (n,))
+    return state._replace(centers=state.centers.at[:n].set(centers),
+                          widths=state.widths.at[:n].set(widths), count=jnp.int32(n))
+
+
 def active_mask(state: RANState) -> jax.Array:
     """[K] bool: which slots hold a neuron."""
     return jnp.arange(state.weights.shape[0]) < state.count
@@ -300,7 +344,10 @@ def nearest_distance(state: RANState, x: jax.Array) -> jax.Array:
 
 
 def _insertion(config, state, x, err, ell):
-    """Decides eqs. (6)/(9): whether to write a neuron, where, and with what width and weight."""
+    """Decides eqs. (6)/(9): whether to write a neuron, where, and with what width and weight.
+
+    Never with ``growth = "fixed_grid"``.
+    """
     first = state.count == 0
     big_error = jnp.abs(err) > config.err_threshold if config.novelty_test == "abs" else (
         err > config.err_threshold
@@ -318,20 +365,49 @@ def _insertion(config, state, x, err, ell):
         insert = first | (novel & ~full)
     width = jnp.where(first, config.kappa * config.d_max, config.kappa * ell)
     weight = jnp.where(first, 0.0, err)  # eq. (6) puts the first error into the bias
+    if config.growth == "fixed_grid":  # the non-growing baseline never writes a neuron
+        insert = refused = jnp.zeros((), bool)
     return insert, refused, slot, width, weight
 
 
+def bounded_center_step(config: RANConfig, delta_mu: jax.Array, widths: jax.Array) -> jax.Array:
+    """The centre moves of eq. (10) under ``center_step`` (a variant beyond the paper).
+
+    Args:
+      config: ``center_step`` and ``center_clip`` (in widths).
+      delta_mu: [K, D] the moves as eq. (10) computes them, normalized input units.
+      widths: [K] the neurons' widths sigma_k, normalized input units.
+
+    Returns:
+      [K, D]: ``delta_mu`` itself ("unbounded"), each row cut to Euclidean length
+      ``center_clip * sigma_k`` with its direction kept ("clipped"), or zeros ("none").
+    """
+    if config.center_step == "unbounded":
+        return delta_mu
+    if config.center_step == "none":
+        return jnp.zeros_like(delta_mu)
+    norm = jnp.sqrt(jnp.sum(delta_mu**2, axis=-1))
+    bound = config.center_clip * widths
+    scale = jnp.where(norm > bound, bound / jnp.maximum(norm, jnp.finfo(norm.dtype).tiny), 1.0)
+    return delta_mu * scale[:, None]
+
+
 def _lms_step(config, state, x, err, phi, dphi_dmu):
-    """Eq. (10): LMS on weights, bias and centres, all from the pre-update parameters."""
+    """Eq. (10): LMS on weights, bias and centres, all from the pre-update parameters.
+
+    The fixed-grid baseline (``growth = "fixed_grid"``) keeps its centres: LMS on w and b only.
+    """
     step = state.eta * err
     weights = state.weights + step * phi
     bias = state.bias + step
+    if config.growth == "fixed_grid":
+        return weights, bias, state.centers
     if config.center_update == "gradient":
         delta_mu = step * state.weights[:, None] * dphi_dmu
     else:  # eq. (10) as printed
         delta_mu = (step * phi * state.weights / state.widths)[:, None] * (x - state.centers)
         delta_mu = jnp.where(active_mask(state)[:, None], delta_mu, 0.0)
-    return weights, bias, state.centers + delta_mu
+    return weights, bias, state.centers + bounded_center_step(config, delta_mu, state.widths)
 
 
 def _write_neuron(state, slot, x, width, weight):

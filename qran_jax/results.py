@@ -71,11 +71,34 @@ def _mean_or_none(x: np.ndarray) -> float | None:
 
 def _probe_summary(probe: dict[str, np.ndarray], c: int) -> dict[str, Any]:
     """Condition ``c``'s probe statistics: mean over seeds of the outside-box share, mean over
-    trajectory seeds of the greedy/prior agreement (None where undefined)."""
+    trajectory seeds of the greedy/prior agreement (None where undefined), and the health
+    measures (``_health_summary``)."""
     if not probe:
         return {}
     return {"centres_outside_box_mean": _mean_or_none(probe["centres_outside"][c]),
-            "policy_agreement_mean": _mean_or_none(probe["agreement"][c])}
+            "policy_agreement_mean": _mean_or_none(probe["agreement"][c]),
+            **_health_summary(probe, c)}
+
+
+HEALTH_MEANS = ("q_outside_grid", "max_abs_q", "q_outside_train", "max_abs_q_train", "failures",
+                "failure_insertions")
+HEALTH_FLAGS = ("centres_outside", "q_outside", "max_abs_q", "no_failure_insertion")
+_FLAG_WORDS = {"centres_outside": "centres outside the box", "q_outside": "Q outside the range",
+               "max_abs_q": "max |Q| beyond it", "no_failure_insertion": "no insertion at failures"}
+
+
+def _health_summary(probe: dict[str, np.ndarray], c: int) -> dict[str, Any]:
+    """Condition ``c``'s health: ``health_return_bounds`` [lo, hi], ``health_<m>_mean`` (mean
+    over seeds of the finite values) and ``health_<f>_flagged_fraction`` (share of seeds)."""
+    if "return_bounds" not in probe:
+        return {}
+    out: dict[str, Any] = {"health_return_bounds": [float(v) for v in probe["return_bounds"][c]]}
+    for name in HEALTH_MEANS:
+        out[f"health_{name}_mean"] = _mean_or_none(probe[f"health_{name}"][c])
+    for name in HEALTH_FLAGS:
+        out[f"health_{name}_flagged_fraction"] = float(
+            np.mean(probe[f"health_flag_{name}"][c]))
+    return out
 
 
 def json_safe(obj: Any) -> Any:
@@ -128,7 +151,24 @@ def _probe_arrays(probe: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     for axis in ("alpha", "beta"):
         grid = np.asarray(probe[f"grid_{axis}_deg"], np.float32)
         out[f"policy_grid_{axis}_deg"] = grid[0] if (grid == grid[:1]).all() else grid
+    out.update({name: np.asarray(v) for name, v in probe.items() if name.startswith("health_")})
+    if "return_bounds" in probe:
+        out["health_return_bounds"] = np.asarray(probe["return_bounds"], np.float32)
     return out
+
+
+def health_lines(summary: list[dict[str, Any]]) -> list[str]:
+    """One line per condition with flagged seeds: which health flag, on what share of seeds."""
+    lines = []
+    for cond in summary:
+        train = cond["train"]
+        flagged = [f"{_FLAG_WORDS[name]} {100 * train[key]:.0f}%" for name in HEALTH_FLAGS
+                   if (train.get(key := f"health_{name}_flagged_fraction") or 0.0) > 0]
+        if flagged:
+            lo, hi = train["health_return_bounds"]
+            lines.append(f"health, cond {cond['condition']} (returns in [{_fmt(lo, '.3f')}, "
+                         f"{_fmt(hi, '.3f')}]), seeds flagged: {', '.join(flagged)}")
+    return lines
 
 
 def _fmt(x: float, spec: str = ".2f") -> str:
@@ -153,7 +193,7 @@ def console_table(summary: list[dict[str, Any]]) -> str:
                 f"{_fmt(neurons if name == 'qran' else None, '.1f'):>8}  "
                 f"{json.dumps(cond['labels']) if cond['labels'] else ''}"
             )
-    return "\n".join(lines)
+    return "\n".join(lines + health_lines(summary))
 
 
 def write_run(out_dir: str | Path, config_dict: dict, results: Results, force: bool,

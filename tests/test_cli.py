@@ -91,3 +91,61 @@ def test_divergence_mid_run_is_reported_and_results_kept(tmp_path, capsys):
     summary = _strict_json((out / "summary.json").read_text())  # NaN written as null
     assert summary[0]["train"]["diverged_fraction"] == 1.0
     assert np.load(out / "metrics.npz")["train_diverged"].any()
+
+
+def _one_error(err: str, message: str) -> None:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qran: error: ") and message in lines[0], err
+
+
+def test_rerun_from_config_json_reproduces_the_run_and_warns_on_versions(tmp_path, capsys):
+    first, again = tmp_path / "first", tmp_path / "again"
+    assert cli.main(["run", QUICK, *TINY, "--out", str(first)]) == 0
+    saved = json.loads((first / "config.json").read_text())
+    saved["versions"]["jax"] = "0.0.1"
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    capsys.readouterr()
+    assert cli.main(["run", str(tmp_path / "config.json"), "--quiet", "--out", str(again)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("qran: warning: ") and "jax 0.0.1 (now" in err[0]
+    a, b = np.load(first / "metrics.npz"), np.load(again / "metrics.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for name in a.files:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    assert json.loads((again / "config.json").read_text())["ran"] == saved["ran"]
+
+
+@pytest.mark.parametrize("sets, message", [
+    (["ran.eta0=nan"], "[ran] eta0 = nan: expected a finite number"),
+    (["env.dt=inf"], "[env] dt = inf"),
+    (["foo.bar=1"], "unknown section 'foo'"),
+    (["sweep.ran.eta0=[]"], "expected a non-empty list"),
+    (["sweep.experiment.seeds=[1, 2]"], "sweeps take keys section.field"),
+    (["sweep.ran.nope=[1]"], "unknown key [ran] nope"),
+    (["env.dynamics=mjx", "sweep.env.dt=[0.1, 0.5]"], "dt = 0.5 with dynamics = 'mjx'"),
+    (["env.dynamics=mjx", "env.cam_height_m=1.3"], "assets/docking.xml fixes it"),
+    (['ran.basis="a\\nb"'], "basis = 'a\\nb'"),
+])
+def test_bad_settings_exit_2_with_one_line_in_process(tmp_path, capsys, sets, message):
+    args = [x for s in sets for x in ("--set", s)]
+    assert cli.main(["run", QUICK, *args, "--out", str(tmp_path / "o")]) == 2
+    _one_error(capsys.readouterr().err, message)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "o.ckpt").exists()
+
+
+@pytest.mark.parametrize("kind", ["empty", "comment", "directory", "binary", "newline_key"])
+def test_unusable_config_files_exit_2_with_one_line(tmp_path, capsys, kind):
+    path = tmp_path / "c.toml"
+    if kind == "directory":
+        path.mkdir()
+    elif kind == "binary":
+        path.write_bytes(b"\x00\xff\xfe")
+    elif kind == "newline_key":
+        path.write_text('["sec\\ntion\\u2028"]\nx = 1\n')
+    else:
+        path.write_text("# only a comment\n" if kind == "comment" else "")
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    message = {"empty": "is empty", "comment": "is empty", "directory": "is a directory",
+               "binary": "not valid UTF-8", "newline_key": "unknown section [sec\\ntion\\u2028]"}
+    _one_error(capsys.readouterr().err, message[kind])
+    assert not (tmp_path / "o").exists()

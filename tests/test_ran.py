@@ -450,7 +450,7 @@ def test_invalid_config_names_field(field, value):
 def test_config_is_pytree_and_survives_jit():
     cfg = RANConfig(capacity=8, input_dim=2)
     leaves, treedef = jax.tree.flatten(cfg)
-    assert len(leaves) == 6
+    assert len(leaves) == 7  # eta0, d_min, d_max, err_threshold, rho, kappa, center_clip
     assert jax.tree.unflatten(treedef, leaves) == cfg
     s, _ = jax.jit(ran.update)(cfg, ran.init(cfg), jnp.array([0.1, 0.2]), 1.0)
     assert int(s.count) == 1
@@ -636,3 +636,26 @@ def test_growth_invariants(on_full, xs, ys):
     assert int(state.n_updates) == STREAM_LEN
     if on_full == "replace_smallest":
         assert not info.refused.any()
+
+
+# ------------------------------------------------------------------------------------------------
+# The fixed-grid baseline (growth = "fixed_grid"): given neurons, never an insertion.
+# ------------------------------------------------------------------------------------------------
+
+
+def test_init_fixed_writes_the_given_neurons_and_update_never_inserts():
+    cfg = RANConfig(capacity=8, input_dim=2, growth="fixed_grid")
+    centres = jnp.array([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0]])
+    state = ran.init_fixed(cfg, centres, 0.5)
+    assert int(state.count) == 4
+    np.testing.assert_array_equal(state.centers[:4], centres)
+    np.testing.assert_array_equal(state.widths[:4], 0.5)
+    np.testing.assert_array_equal(state.weights, 0.0)
+    new, info = ran.update(cfg, state, jnp.array([0.5, 0.5]), 5.0)  # a huge error, far away
+    assert not bool(info.inserted) and not bool(info.refused) and int(new.count) == 4
+    np.testing.assert_array_equal(new.centers, state.centers)
+    phi = ran.features(cfg, state, jnp.array([0.5, 0.5]))
+    np.testing.assert_allclose(new.weights, state.eta * 5.0 * phi, rtol=1e-6)  # LMS, eq. (10)
+    assert float(new.bias) == pytest.approx(float(state.eta) * 5.0)
+    with pytest.raises(ValueError, match="capacity >= 9"):
+        ran.init_fixed(cfg, jnp.zeros((9, 2)), 0.5)

@@ -32,6 +32,7 @@ import numpy as np
 from mujoco import mjx
 
 from qran_jax.envs.geometry import wrap_angle
+from qran_jax.envs.params import MJX_MAX_TIMESTEP, MJX_SUBSTEPS
 
 if TYPE_CHECKING:
     from qran_jax.envs.params import EnvParams
@@ -39,10 +40,11 @@ if TYPE_CHECKING:
 XML_PATH = pathlib.Path(__file__).parent / "assets" / "docking.xml"
 CAMERA = "head"
 # Physics steps per control period; 10 keeps the stiffest servo (the lateral one, tau = 0.02 s)
-# well resolved at the default dt = 0.1 s (h / tau = 0.5).
-SUBSTEPS = 10
+# well resolved at the default dt = 0.1 s (h / tau = 0.5). Defined in params.py, whose EnvParams
+# checks every concrete (and every swept) dt against them when a config is built.
+SUBSTEPS = MJX_SUBSTEPS
 # Above h / tau_lateral = 1 the explicit lateral servo stops being monotone (stable up to 2).
-MAX_TIMESTEP = 0.02
+MAX_TIMESTEP = MJX_MAX_TIMESTEP
 _HEAD_JOINTS = ("pan", "tilt")
 
 DynState = mjx.Data  # the state is the MJX data itself (qpos = the pose, qvel, servo state)

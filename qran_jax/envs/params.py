@@ -8,6 +8,7 @@ integers that set array shapes or loop bounds are static (``meta``), as in ``qra
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -23,6 +24,21 @@ MAX_LATENCY_STEPS = 50
 # The drive servos' time constant written into assets/docking.xml (kv = mass / tau,
 # docs/simulation-mjx.md); tests/test_envs_mjx.py checks the XML against it.
 MJX_DRIVE_TAU_S = 0.2
+# The MJX base integrates each control period in MJX_SUBSTEPS physics steps of dt / MJX_SUBSTEPS;
+# above MJX_MAX_TIMESTEP s the explicit lateral servo (tau = 0.02 s) stops being monotone
+# (mjx_dynamics.py, docs/simulation-mjx.md). Checked here, on every (swept) value of dt.
+MJX_SUBSTEPS = 10
+MJX_MAX_TIMESTEP = 0.02
+# Fields whose values assets/docking.xml fixes for the MJX base: the camera height, the head's
+# joint and servo ranges, and its slew rates (the servos' torque limit over the joint damping).
+# Under dynamics = "mjx" they must equal these; tests/test_config.py checks them against the XML.
+MJX_FIXED: dict[str, Any] = {
+    "cam_height_m": 1.15, "pan_range_deg": (-90.0, 90.0), "tilt_range_deg": (20.0, 80.0),
+    "pan_rate_deg_s": 90.0, "tilt_rate_deg_s": 70.0,
+}
+# The XML's camera mount ahead of the axle, m: ``cam_forward_m`` of the default geometry (it
+# depends on gripper_reach_m, table_height_m, can_height_m, cam_height_m and the tilt range).
+MJX_CAM_FORWARD_M = 0.234935
 
 
 def _check_interval(name: str, value: Any, lo: float, hi: float) -> None:
@@ -33,6 +49,19 @@ def _check_interval(name: str, value: Any, lo: float, hi: float) -> None:
         check_range(_OWN, name, end, lo, hi)
     if all(isinstance(end, int | float) for end in value) and not value[0] < value[1]:
         raise ValueError(f"{_OWN}.{name} = {value!r} is inverted; allowed: low < high")
+
+
+def _concrete_numbers(value: Any) -> bool:
+    """Whether ``value`` is a Python number or a tuple of them (not a tracer or an array)."""
+    items = value if isinstance(value, tuple | list) else (value,)
+    return all(isinstance(v, int | float) and not isinstance(v, bool) for v in items)
+
+
+def _close(value: Any, fixed: Any) -> bool:
+    """Whether a number or pair equals ``fixed`` to 1e-9."""
+    a = value if isinstance(value, tuple | list) else (value,)
+    b = fixed if isinstance(fixed, tuple) else (fixed,)
+    return len(a) == len(b) and all(abs(x - y) <= 1e-9 for x, y in zip(a, b, strict=True))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +114,9 @@ class EnvParams:
       base_tau_s: first-order lag, s, between the velocity command and the drive's motion in the
         kinematic base; 0 = none. The MJX base's lag is its actuators' (``MJX_DRIVE_TAU_S``), so
         with ``dynamics = "mjx"`` only 0 or that value is accepted.
+        With ``dynamics = "mjx"``, ``dt`` is at most ``MJX_SUBSTEPS * MJX_MAX_TIMESTEP`` (0.2 s),
+        and the fields of ``MJX_FIXED`` and the camera mount (``cam_forward_m``) must equal what
+        assets/docking.xml fixes: they are rejected rather than silently ignored.
       stripe_width_m: width of the red stripe on the table top, from the edge toward the can, m;
         0 = a line. A band seen up close spans many pixel rows, and where the image border cuts
         it the least-squares slope of eq. (16) over all its pixels is biased.
@@ -153,6 +185,9 @@ class EnvParams:
         _check_interval("heading_offset_range_deg", self.heading_offset_range_deg, -90.0, 90.0)
         _check_interval("pan_range_deg", self.pan_range_deg, -180.0, 180.0)
         _check_interval("tilt_range_deg", self.tilt_range_deg, -90.0, 90.0)
+        if self.dynamics == "mjx":
+            self._check_mjx_dt()
+            self._check_mjx_geometry()
 
     def _check_numbers(self) -> None:
         positive = (
@@ -180,6 +215,36 @@ class EnvParams:
                 f"{_OWN}.base_tau_s = {tau!r} with dynamics = 'mjx': the MJX base's drive lag is "
                 f"its actuators' ({MJX_DRIVE_TAU_S} s, assets/docking.xml); allowed: 0 or "
                 f"{MJX_DRIVE_TAU_S}, or use dynamics = 'kinematic'")
+
+    def _check_mjx_dt(self) -> None:
+        """Under MJX, dt / MJX_SUBSTEPS must be a stable physics timestep."""
+        if isinstance(self.dt, int | float) and self.dt / MJX_SUBSTEPS > MJX_MAX_TIMESTEP:
+            raise ValueError(
+                f"{_OWN}.dt = {self.dt!r} with dynamics = 'mjx' gives a physics timestep of "
+                f"{self.dt / MJX_SUBSTEPS:g} s ({MJX_SUBSTEPS} substeps), above the stable "
+                f"{MJX_MAX_TIMESTEP} s; allowed: 0 < dt <= {MJX_SUBSTEPS * MJX_MAX_TIMESTEP:g}")
+
+    def _check_mjx_geometry(self) -> None:
+        """Under MJX, the fields that assets/docking.xml fixes must equal the XML's values."""
+        for name, fixed in MJX_FIXED.items():
+            value = getattr(self, name)
+            if _concrete_numbers(value) and not _close(value, fixed):
+                raise ValueError(
+                    f"{_OWN}.{name} = {value!r} with dynamics = 'mjx': assets/docking.xml fixes "
+                    f"it; allowed: {fixed!r}, or use dynamics = 'kinematic'")
+        parts = (self.gripper_reach_m, self.cam_height_m, self.table_height_m, self.can_height_m,
+                 self.tilt_range_deg)
+        if not all(_concrete_numbers(v) for v in parts):
+            return
+        drop = self.cam_height_m - self.table_height_m - 0.5 * self.can_height_m
+        forward = self.gripper_reach_m - drop / math.tan(math.radians(self.tilt_range_deg[1]))
+        if abs(forward - MJX_CAM_FORWARD_M) > 1e-6:
+            raise ValueError(
+                f"{_OWN}: with dynamics = 'mjx' the camera mount of assets/docking.xml is "
+                f"{MJX_CAM_FORWARD_M} m ahead of the axle, but gripper_reach_m, table_height_m "
+                f"and can_height_m = {self.gripper_reach_m!r}, {self.table_height_m!r}, "
+                f"{self.can_height_m!r} put it at {forward:.6f} m; allowed: the defaults "
+                f"(0.3, 0.72, 0.122) or any values that keep the mount, or dynamics = 'kinematic'")
 
     @property
     def can_center_z(self) -> jax.Array:

@@ -1,0 +1,428 @@
+"""``qran reproduce``: runs every claim of Section V, then writes REPORT.md and its figures.
+
+For each selected claim (``report.CLAIMS``; the config ``configs/paper/<claim>.toml``) and each
+dynamics, the config is loaded with the command's overrides (``env.profile``, ``env.dynamics``,
+``experiment.seeds``, ``experiment.root_seed``), run through the engine group by group (timing
+each group's training phase), and written by ``results.write_run`` into
+``DIR/runs/<claim>[-<dynamics>]`` (``-<dynamics>`` only with ``--dynamics both``), with what
+``qran reproduce`` measured in config.json's ``reproduce`` entry (docs/outputs.md). One progress
+line per experiment gives its time and an overall ETA. Then ``report.analyze`` tests each claim
+and ``report.render`` writes ``DIR/REPORT.md``, ``DIR/report.json`` and ``DIR/figures/*.png``.
+
+JAX's persistent compilation cache is on by default (``jax_compilation_cache_dir``, in
+``$QRAN_COMPILE_CACHE`` or ``$XDG_CACHE_HOME/qran_jax/jax-cache``, else
+``~/.cache/qran_jax/jax-cache``), so a second reproduction (or ``qran run`` after it, in the same
+process) skips the XLA compilations of the first. ``--compile-cache DIR`` moves it and
+``--no-compile-cache`` turns it off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from qran_jax import report
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
+DYNAMICS = ("kinematic", "mjx", "both")
+MJX_COST = 3.0  # relative cost of an MJX step against a kinematic one (ETA only)
+EVAL_COST = 0.5  # relative cost of an evaluation step against a training step (ETA only)
+
+
+class ReproduceError(ValueError):
+    """Bad input to ``qran reproduce``: one line, exit status 2."""
+
+
+def default_cache_dir() -> Path:
+    """Where the persistent compilation cache lives unless ``--compile-cache`` says."""
+    if os.environ.get("QRAN_COMPILE_CACHE"):
+        return Path(os.environ["QRAN_COMPILE_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "qran_jax" / "jax-cache"
+
+
+def enable_compile_cache(path: str | os.PathLike) -> Path:
+    """Turns on JAX's persistent compilation cache in ``path`` (created if needed)."""
+    import jax
+
+    path = Path(path).expanduser()
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    return path
+
+
+def parse_claims(only: str | None) -> list[str]:
+    """The claims ``--only`` selects (all by default), in ``report.CLAIMS`` order.
+
+    Raises:
+      ReproduceError: an unknown or empty claim name.
+    """
+    if only is None:
+        return list(report.CLAIM_IDS)
+    names = [n.strip() for n in only.split(",")]
+    bad = [n for n in names if n not in report.CLAIM_IDS]
+    if bad:
+        shown = ", ".join(map(repr, bad))
+        raise ReproduceError(f"--only {only!r}: unknown claim {shown}; allowed: "
+                             f"{', '.join(report.CLAIM_IDS)}")
+    return [c for c in report.CLAIM_IDS if c in names]
+
+
+def check_profile(profile: str | None) -> None:
+    """Raises ReproduceError unless ``profile`` (if given) is a simulation profile."""
+    from qran_jax.envs.profiles import PROFILES
+
+    if profile is not None and profile not in PROFILES:
+        raise ReproduceError(f"--profile {profile!r} is not a simulation profile; allowed: "
+                             f"{', '.join(PROFILES)}")
+
+
+def dynamics_list(dynamics: str) -> list[str]:
+    return ["kinematic", "mjx"] if dynamics == "both" else [dynamics]
+
+
+def run_name(claim: str, dynamics: str, both: bool) -> str:
+    """The run directory's name under DIR/runs."""
+    return f"{claim}-{dynamics}" if both else claim
+
+
+@dataclasses.dataclass
+class Experiment:
+    """One claim on one dynamics: its resolved config and where it goes."""
+
+    claim: str
+    dynamics: str
+    name: str
+    config: Any  # config.Config
+    overrides: list[str]
+
+    @property
+    def cost(self) -> float:
+        """A relative cost for the ETA: agents x (training + evaluation episodes) x distance."""
+        from qran_jax import config as cfg_mod
+
+        exp, env = self.config.experiment, self.config.env
+        n_cond = len(cfg_mod.conditions(self.config))
+        per_agent = exp.train_episodes + EVAL_COST * exp.eval_poses * len(exp.controllers)
+        return (n_cond * exp.seeds * per_agent * env.start_distance_m
+                * (MJX_COST if env.dynamics == "mjx" else 1.0))
+
+
+def plan(claims: Sequence[str], dynamics: str, profile: str | None, seeds: int | None,
+         root_seed: int | None, extra: Sequence[str] = (), config_dir: Path = CONFIG_DIR
+         ) -> list[Experiment]:
+    """Every experiment to run, configs loaded and validated before anything runs.
+
+    Raises:
+      ConfigError: a config or an override is invalid.
+    """
+    from qran_jax import config as cfg_mod
+
+    both = dynamics == "both"
+    out = []
+    for claim in claims:
+        for dyn in dynamics_list(dynamics):
+            overrides = [f"env.dynamics={dyn}"]
+            if profile is not None:
+                overrides.append(f"env.profile={profile}")
+            if seeds is not None:
+                overrides.append(f"experiment.seeds={seeds}")
+            if root_seed is not None:
+                overrides.append(f"experiment.root_seed={root_seed}")
+            overrides += list(extra)
+            path = Path(config_dir) / f"{claim}.toml"
+            out.append(Experiment(claim, dyn, run_name(claim, dyn, both),
+                                  cfg_mod.load(path, overrides), overrides))
+    return out
+
+
+def run_experiment(exp: Experiment, verbose: bool = False):
+    """``_run_experiment`` inside the program's precision (``Program.run`` does the same)."""
+    from qran_jax import engine
+
+    program = engine.build(exp.config)
+    precision = getattr(program, "precision", None)
+    if precision is None:
+        return _run_experiment(program, exp, verbose)
+    with precision():
+        return _run_experiment(program, exp, verbose)
+
+
+def _run_experiment(program, exp: Experiment, verbose: bool = False):
+    """Runs one experiment group by group, timing each group's training phase.
+
+    Returns:
+      (engine.Results, timing): ``timing`` has ``wall_s`` and, per compile group,
+      ``conditions`` (indices), ``train_s`` (training phase, compilation included),
+      ``agent_steps``, ``chunk_s`` (wall time of each compiled chunk after the first) and
+      ``steady_s_per_step`` (their sum over the agent steps they ran).
+    """
+    from qran_jax import engine
+
+    ex = program.experiment
+    bar = engine.Progress(exp.name, program.n_agents * ex.train_episodes) if verbose else None
+    start = time.perf_counter()
+    per_cond: dict[int, tuple] = {}
+    groups = []
+    done_before = steps_before = 0
+    for group in program.groups:
+        marks: list[tuple[float, int]] = []
+
+        def progress(eps, steps, _d=done_before, _s=steps_before, _m=marks):
+            _m.append((time.perf_counter(), steps))
+            if bar is not None:
+                bar.update(_d + eps, _s + steps)
+
+        t0 = time.perf_counter()
+        res = program.run_group(group, progress)
+        chunk_s = [b[0] - a[0] for a, b in zip(marks, marks[1:], strict=False)]
+        steady_steps = marks[-1][1] - marks[0][1] if len(marks) > 1 else 0
+        groups.append({
+            "conditions": list(group.indices),
+            "train_s": (marks[-1][0] - t0) if marks else 0.0,
+            "agent_steps": int(marks[-1][1]) if marks else 0,
+            "chunk_s": chunk_s,
+            "steady_s_per_step": (sum(chunk_s) / steady_steps) if steady_steps else float("nan"),
+            "group_s": time.perf_counter() - t0,
+        })
+        done_before += len(group.indices) * ex.seeds * ex.train_episodes
+        steps_before += int(res.log.steps.sum())
+        per_cond.update(engine._split_group(res, group, ex))  # the assembly Program.run uses
+    results = engine._assemble(per_cond, program.labels, ex.controllers)
+    return results, {"wall_s": time.perf_counter() - start, "groups": groups}
+
+
+def _fmt_s(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else f"{s / 60:.1f} min"
+
+
+def _versions() -> dict[str, str]:
+    import jax
+
+    return {**{k: v or "-" for k, v in report.package_versions().items()},
+            "backend": jax.default_backend(), "devices": str(jax.device_count())}
+
+
+def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: str,
+            verbose: bool = False, stream=sys.stderr) -> list[str]:
+    """Runs and writes every experiment, one progress line each; returns divergence lines."""
+    import jax
+
+    from qran_jax import results as results_mod
+
+    device = report.device_info()
+    total = sum(e.cost for e in experiments)
+    done = 0.0
+    start = time.perf_counter()
+    diverged = []
+    for i, exp in enumerate(experiments, 1):
+        res, timing = run_experiment(exp, verbose)
+        cfg = exp.config.to_dict()
+        meta = {
+            "claim": exp.claim, "dynamics": exp.dynamics, "run": exp.name,
+            "profile": exp.config.env_profile, "profile_requested": profile_label,
+            "config_hash": report.config_hash(cfg), "seeds": exp.config.experiment.seeds,
+            "root_seed": exp.config.experiment.root_seed,
+            "eval_poses": exp.config.experiment.eval_poses, "overrides": exp.overrides,
+            "device_kind": device["device_kind"], "xla_flags": device["xla_flags"],
+            **timing,
+        }
+        if jax.process_index() == 0:  # every host computed the gathered results; one writes
+            summary = results_mod.write_run(runs_dir / exp.name, cfg, res, force=True,
+                                            extra={"versions": _versions(), "reproduce": meta})
+        else:
+            summary = results_mod.summarize(res)
+        bad = [(c["condition"], c["train"].get("diverged_fraction") or 0.0) for c in summary]
+        bad = [f"{exp.name} condition {c}: {100 * f:.0f}% of seeds" for c, f in bad if f > 0]
+        diverged += bad
+        done += exp.cost
+        elapsed = time.perf_counter() - start
+        eta = elapsed * (total - done) / done if done else float("nan")
+        train_s = sum(g["train_s"] for g in timing["groups"])
+        n_cond = len(summary)
+        print(f"[{i}/{len(experiments)}] {exp.name} ({exp.dynamics}): "
+              f"{exp.config.experiment.seeds} seeds x {n_cond} condition"
+              f"{'s' if n_cond > 1 else ''} in {_fmt_s(timing['wall_s'])} (training "
+              f"{_fmt_s(train_s)}) | elapsed {_fmt_s(elapsed)} | ETA {_fmt_s(eta)}",
+              file=stream, flush=True)
+    return diverged
+
+
+# Figures of each claim: (figure kind, keyword arguments), drawn by ``make_figures``.
+def _figures_of(claim: str, run: report.RunData, runs: dict[str, report.RunData | None]
+                ) -> list[tuple[str, Any]]:
+    from qran_jax import plots
+
+    a, cfg, name = run.arrays, run.config, run.name
+    series = plots.learning_series(name, a, cfg)
+    traj = plots.trajectory_controllers(a)
+    has_traj = bool(traj) and a[f"traj_{traj[0]}"].shape[1] > 0
+    has_train = a["train_success"].shape[2] > 0
+    out: list[tuple[str, Any]] = []
+    if claim == "no-bootstrap":
+        online = runs.get("online-2m")
+        both = (plots.learning_series(f"{online.name} (linear prior)", online.arrays,
+                                      online.config) if online is not None else [])
+        marks = [(report.PAPER_EPISODES, "paper: docking learned after 23 episodes (prior)"),
+                 (report.PAPER_FIRST_GOAL, "paper: first goal without a prior (30)")]
+        if has_train:
+            out.append(("learning", lambda: plots.learning_figure(
+                both + plots.learning_series(f"{name} (no prior)", a, cfg), marks,
+                "Without bootstrapping beside the bootstrapped run")))
+        return out
+    if has_train:
+        out.append(("learning", lambda: plots.learning_figure(series, plots.paper_marks(cfg),
+                                                              f"{name}: learning curves")))
+        if claim != "action-set":
+            out.append(("neurons", lambda: plots.neurons_figure(series, f"{name}: Q-RAN growth "
+                                                                "(Fig. 4b)")))
+    if claim in ("action-set", "basis"):
+        out.append(("sweep", lambda: plots.sweep_figure(a, cfg, f"{name}")))
+    if has_traj:
+        for c in range(a["train_success"].shape[0]):
+            suffix = f"-c{c}" if a["train_success"].shape[0] > 1 else ""
+            if claim in ("online-2m", "layered-4m"):
+                out.append((f"trajectories{suffix}", lambda c=c: plots.trajectories_figure(
+                    a, cfg, c, title=f"{name}: trajectories (Fig. {4 if claim == 'online-2m' else 7}"
+                    f"{'a' if claim == 'online-2m' else ', 8'})")))
+            if claim != "basis":
+                out.append((f"profiles{suffix}", lambda c=c: plots.profiles_figure(
+                    a, cfg, c, title=f"{name}: profiles (Fig. 5)")))
+    if claim in ("online-2m", "layered-4m") and "policy_q_grid" in a and \
+            a["policy_q_grid"].shape[1] > 0:
+        out.append(("policy", lambda: plots.policy_figure(a, cfg, 0, run_name=name)))
+    return out
+
+
+def make_figures(claim: str, run: report.RunData, runs: dict[str, report.RunData | None],
+                 fig_dir: Path) -> list[str]:
+    """Draws and saves a claim's figures into ``fig_dir``; returns their paths relative to its
+    parent (as REPORT.md links them)."""
+    from qran_jax import plots
+
+    paths = []
+    for kind, draw in _figures_of(claim, run, runs):
+        path = plots.save(draw(), fig_dir / f"{run.name}-{kind}.png")
+        paths.append(f"{fig_dir.name}/{path.name}")
+    return paths
+
+
+def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance: dict[str, Any],
+                 command: str) -> tuple[Path, int]:
+    """Analyses every claim from the run directories under ``out/runs`` and writes REPORT.md,
+    report.json and the figures. Returns (REPORT.md's path, the number of figures)."""
+    runs_dir, fig_dir = out / "runs", out / "figures"
+    both = dynamics == "both"
+    results, metas, n_fig = [], [], 0
+    for dyn in dynamics_list(dynamics):
+        runs: dict[str, report.RunData | None] = {}
+        for claim in report.CLAIM_IDS:
+            path = runs_dir / run_name(claim, dyn, both)
+            runs[claim] = report.load_run(path) if (path / "metrics.npz").is_file() else None
+        for claim in report.CLAIM_IDS:
+            res = report.analyze(claim, runs, dyn)
+            run = runs[claim]
+            if run is not None:
+                res.figures = make_figures(claim, run, runs, fig_dir)
+                n_fig += len(res.figures)
+                m = run.meta
+                metas.append({
+                    "run": run.name, "claim": claim, "dynamics": m.get("dynamics", dyn),
+                    "profile": m.get("profile", (run.config.get("env") or {}).get("profile")),
+                    "config_hash": m.get("config_hash") or report.config_hash(
+                        {k: v for k, v in run.config.items() if k not in ("versions",
+                                                                            "reproduce")}),
+                    "seeds": run.seeds, "root_seed": int(run.experiment.get("root_seed", 0)),
+                    "eval_poses": run.experiment.get("eval_poses"), "wall_s": m.get("wall_s"),
+                    "device_kind": m.get("device_kind", "?"),
+                    "groups": m.get("groups", []),
+                })
+            results.append(res)
+    text = report.render(results, provenance, metas, command)
+    _write_atomic(out / "REPORT.md", text)
+    _write_atomic(out / "report.json", json.dumps(
+        {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
+         "rule": report.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
+    return out / "REPORT.md", n_fig
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The command that reproduces this report (hidden test options included)."""
+    parts = ["qran", "reproduce"]
+    if args.seeds is not None:
+        parts += ["--seeds", str(args.seeds)]
+    parts += ["--dynamics", args.dynamics]
+    if args.profile is not None:
+        parts += ["--profile", args.profile]
+    if args.root_seed is not None:
+        parts += ["--root-seed", str(args.root_seed)]
+    if args.only:
+        parts += ["--only", args.only]
+    for item in args.set or []:
+        parts += ["--set", item]
+    parts += ["--out", str(args.out)]
+    return " ".join(parts)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``qran reproduce`` (arguments in ``cli._parser``). Returns the exit status.
+
+    Raises:
+      ReproduceError, ConfigError, FileExistsError: bad input (before anything runs).
+    """
+    start = time.perf_counter()
+    claims = parse_claims(args.only)
+    check_profile(args.profile)
+    if args.seeds is not None and args.seeds < 1:
+        raise ReproduceError(f"--seeds {args.seeds}: must be at least 1")
+    out = Path(args.out)
+    config_dir = Path(args.config_dir) if args.config_dir else CONFIG_DIR
+    experiments = plan(claims, args.dynamics, args.profile, args.seeds, args.root_seed,
+                       args.set or [], config_dir)
+    if args.report_only:
+        if not (out / "runs").is_dir():
+            raise ReproduceError(f"--report-only: {out / 'runs'} not found")
+    elif out.exists() and not args.force:
+        raise FileExistsError(f"output directory {out} exists; pass --force to rerun into it")
+    cache = None
+    if not args.no_compile_cache and not args.report_only:
+        cache = enable_compile_cache(args.compile_cache or default_cache_dir())
+    import jax
+
+    profile_label = args.profile or "as in configs/paper (paper)"
+    diverged: list[str] = []
+    if not args.report_only:
+        print(f"qran reproduce: {len(experiments)} experiment{'s' if len(experiments) != 1 else ''} "
+              f"({', '.join(e.name for e in experiments)}) on {jax.devices()[0].device_kind}, "
+              f"compilation cache {cache or 'off'}", file=sys.stderr, flush=True)
+        diverged = run_all(experiments, out / "runs", profile_label, args.verbose)
+    if jax.process_index() != 0:
+        return 0
+    provenance = {
+        "git": report.git_info(Path(__file__).resolve().parents[1]),
+        "versions": report.package_versions(), "device": report.device_info(),
+        "wall_s": time.perf_counter() - start, "compile_cache": str(cache) if cache else None,
+        "profile": args.profile or "paper (configs/paper)", "dynamics": args.dynamics,
+        "claims": claims,
+    }
+    path, n_fig = write_report(out, claims, args.dynamics, provenance, command_line(args))
+    print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
+          f"({_fmt_s(time.perf_counter() - start)})")
+    if diverged:
+        print(f"qran: error: Q-values became non-finite during training ({'; '.join(diverged)});"
+              f" the results are in {out / 'runs'}", file=sys.stderr)
+        return 3
+    return 0

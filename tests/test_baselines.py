@@ -1,0 +1,139 @@
+"""Non-growing baselines: Q-learning on a fixed uniform RBF grid and an MLP trained online."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qran_jax import config as C
+from qran_jax import engine, mlp_q, qlearning, ran
+
+ROOT = Path(__file__).resolve().parents[1]
+KEY = jax.random.key(0)
+GRID = ran.RANConfig(capacity=64, growth="fixed_grid", grid_per_dim=4)
+
+
+def run_transitions(ran_cfg, q_cfg, net, n, seed=0, dim=2):
+    """``n`` random transitions learned in one scan (actions, rewards and ends at random)."""
+    rng = np.random.default_rng(seed)
+    s, s2 = (jnp.asarray(rng.uniform(0, 1, (n, dim)), jnp.float32) for _ in range(2))
+    a = jnp.asarray(rng.integers(0, len(q_cfg.actions), n), jnp.int32)
+    r = jnp.asarray(rng.choice([1.0, -0.2, -0.001], n), jnp.float32)
+
+    def body(net, xs):
+        terminal = xs[2] != -0.001
+        return qlearning.learn(ran_cfg, q_cfg, net, xs[0], xs[1], xs[2], xs[3], terminal)
+
+    return jax.lax.scan(body, net, (s, a, r, s2))
+
+
+@pytest.mark.parametrize("q_form", ["joint", "per_action"])
+def test_fixed_grid_never_grows_and_learns_weights_only(q_form):
+    q = qlearning.QConfig(q_form=q_form)
+    net0 = qlearning.init_net(GRID, q, KEY)
+    n = 16 if q_form == "per_action" else 32  # 4^2 nodes, per action or at both actions
+    assert np.all(np.asarray(net0.count) == n) and qlearning.grid_size(GRID, q) == n
+    centres, width = qlearning.grid_centres(GRID, q)
+    assert centres.shape == (n, qlearning.input_dim(q))
+    assert float(width) == pytest.approx(0.87 / 3)
+    net, infos = run_transitions(GRID, q, net0, 300)
+    assert not bool(infos.inserted.any()) and not bool(infos.refused.any())
+    np.testing.assert_array_equal(net.count, net0.count)
+    np.testing.assert_array_equal(net.centers, net0.centers)
+    np.testing.assert_array_equal(net.widths, net0.widths)
+    np.testing.assert_array_equal(net.n_inserted, 0)
+    assert float(jnp.abs(net.weights).sum()) > 0  # LMS moved the weights
+    assert bool(jnp.all(jnp.isfinite(net.weights)))
+    stats = qlearning.net_stats(q, net)
+    assert int(stats.neurons) == 32 and int(stats.examples) == 300
+    # the same data grows the paper's RAN
+    grown, _ = run_transitions(ran.RANConfig(capacity=64), q, qlearning.init_net(
+        ran.RANConfig(capacity=64), q, KEY), 300)
+    assert int(np.sum(grown.count)) > 1
+
+
+def test_fixed_grid_joint_centres_sit_at_the_action_features():
+    q = qlearning.QConfig(actions=(-8.0, 0.0, 8.0))
+    centres, _ = qlearning.grid_centres(GRID, q)
+    assert centres.shape == (48, 3)
+    np.testing.assert_allclose(np.unique(np.asarray(centres[:, 2])), [0.0, 0.5, 1.0])
+    np.testing.assert_allclose(np.unique(np.asarray(centres[:, 0])), [0, 1 / 3, 2 / 3, 1],
+                               atol=1e-6)
+
+
+def test_fixed_grid_larger_than_capacity_is_refused():
+    with pytest.raises(ValueError, match="ran.capacity = 16 is too small"):
+        qlearning.init_net(ran.RANConfig(capacity=16, growth="fixed_grid", grid_per_dim=4),
+                           qlearning.QConfig(), KEY)
+
+
+def test_mlp_loss_falls_on_a_fixed_regression_target():
+    rng = np.random.default_rng(0)
+    xs = jnp.asarray(rng.uniform(0, 1, (256, 2)), jnp.float32)
+    ys = jnp.sin(2 * jnp.pi * xs[:, 0]) + xs[:, 1]
+    state = mlp_q.init(KEY, 2, (32, 32), 1, "adam")
+
+    def loss(params):
+        pred = jax.vmap(lambda x: mlp_q.apply(params, x)[0])(xs)
+        return float(jnp.mean((pred - ys) ** 2))
+
+    def epoch(state, _):
+        def body(st, xy):
+            return mlp_q.update(st, xy[0], xy[1], 0, "adam", 3e-3)
+
+        return jax.lax.scan(body, state, (xs, ys))[0], None
+
+    start = loss(state.params)
+    np.testing.assert_array_equal(mlp_q.apply(state.params, xs[0]), 0.0)  # Q = 0 at the start
+    state, _ = jax.lax.scan(epoch, state, None, length=40)
+    assert loss(state.params) < 0.05 * start
+    assert int(state.n_updates) == 40 * 256
+    sgd = mlp_q.init(KEY, 2, (32,), 1, "sgd")
+    sgd2, err = mlp_q.update(sgd, xs[0], ys[0], 0, "sgd", 0.1)
+    assert float(err) == pytest.approx(float(ys[0]))
+    assert abs(float(mlp_q.apply(sgd2.params, xs[0])[0] - ys[0])) < abs(float(ys[0]))
+
+
+@pytest.mark.parametrize("q_form", ["joint", "per_action"])
+def test_mlp_q_network_fits_its_td_targets(q_form):
+    """Terminal transitions of one state and action: Q(s, a) goes to r, the other action stays."""
+    q = qlearning.QConfig(approximator="mlp", q_form=q_form, mlp_hidden=(16,), mlp_lr=1e-2)
+    net = qlearning.init_net(ran.RANConfig(), q, KEY)
+    s = jnp.array([0.3, 0.6])
+    np.testing.assert_array_equal(qlearning.q_values(ran.RANConfig(), net, q, s), [0.0, 0.0])
+
+    def body(net, _):
+        net, info = qlearning.learn(ran.RANConfig(), q, net, s, 1, 0.5, s, True)
+        return net, info.td_error
+
+    net, errors = jax.lax.scan(body, net, None, length=300)
+    assert float(errors[0]) == pytest.approx(0.5) and abs(float(errors[-1])) < 0.01
+    values = qlearning.q_values(ran.RANConfig(), net, q, s)
+    assert float(values[1]) == pytest.approx(0.5, abs=0.01)
+    stats = qlearning.net_stats(q, net)
+    assert int(stats.neurons) == 0 and int(stats.examples) == 300 and not bool(stats.saturated)
+    if q_form == "per_action":
+        assert float(values[0]) == pytest.approx(0.0, abs=0.1)
+
+
+def test_baselines_run_through_the_engine():
+    """Fixed grid and MLP in one run (two compile groups); RAN-only diagnostics are 0 / NaN."""
+    sets = ["experiment.train_episodes=2", "experiment.eval_poses=1", "experiment.chunk_steps=300",
+            "experiment.trajectory_seeds=0", "experiment.controllers=['qran']",
+            "env.sensing='ideal'", "env.dynamics='kinematic'",
+            "ran.capacity=32", "experiment.seeds=2", "env.t_max=150", "ran.growth='fixed_grid'",
+            "ran.grid_per_dim=4", "qlearning.mlp_hidden=[16]",
+            "sweep.qlearning.approximator=['ran', 'mlp']"]
+    res = engine.run(C.load(ROOT / "configs" / "quickstart.toml", sets), progress=False)
+    np.testing.assert_array_equal(res.train.neurons[0], 32)  # the grid, all along
+    np.testing.assert_array_equal(res.train.neurons[1], 0)  # the MLP has no neurons
+    np.testing.assert_array_equal(res.train.examples[:, :, -1], res.train.steps.sum(-1))
+    assert (res.probe["centres_outside"][0] == 0).all()
+    assert np.isnan(res.probe["centres_outside"][1]).all()
+    assert np.isfinite(res.probe["health_max_abs_q"]).all()
+    assert not res.probe["health_flag_no_failure_insertion"].any()
+    assert not res.train.saturated.any() and not res.train.diverged.any()

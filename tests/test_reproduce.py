@@ -1,0 +1,185 @@
+"""`qran reproduce`: the claims' configs, bad input, and one tiny end-to-end reproduction.
+
+The end-to-end run is `--only online-2m` on a tiny config (2 seeds, 2 poses, 3 episodes, ideal
+sensing, short episodes) through the hidden `--set` hook; the full reproduction is a
+benchmark-like run, not a unit test (`pytest -m slow` runs every claim tiny).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qran_jax import cli, plots, report, reproduce
+from qran_jax import config as cfg_mod
+from qran_jax.envs.profiles import PROFILES
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "configs" / "paper"
+TINY = ["--seeds", "2", "--profile", "plain", "--no-compile-cache",
+        "--set", "env.sensing=ideal", "--set", "experiment.train_episodes=3",
+        "--set", "experiment.eval_poses=2", "--set", "experiment.trajectory_seeds=1",
+        "--set", "ran.capacity=16", "--set", "env.t_max=120", "--set", "env.start_distance_m=0.6",
+        "--set", "supervised.demo_steps=100", "--set", "experiment.chunk_steps=50"]
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_one_config_per_claim_as_the_issue_says():
+    assert sorted(p.stem for p in PAPER.glob("*.toml")) == sorted(report.CLAIM_IDS)
+    for claim in report.CLAIM_IDS:
+        raw = tomllib.loads((PAPER / f"{claim}.toml").read_text())
+        assert raw["env"]["profile"] == "paper", claim
+        assert raw["experiment"]["name"] == claim
+        cfg = cfg_mod.load(PAPER / f"{claim}.toml", ["env.profile=plain"])
+        assert cfg.experiment.seeds >= 256 and cfg.experiment.train_episodes == 23, claim
+        assert cfg.env.sensing == "camera"
+        # Table I: the dataclass defaults, never retuned
+        assert (cfg.ran.eta0, cfg.ran.tau, cfg.ran.d_min, cfg.ran.d_max, cfg.ran.err_threshold,
+                cfg.ran.rho, cfg.ran.kappa) == (0.3, 50.0, 0.07, 0.7, 0.2, 2.67, 0.87)
+        assert (cfg.qlearning.gamma, cfg.qlearning.epsilon0, cfg.env.t_max) == (0.99, 0.2, 1000)
+    by = {c: cfg_mod.load(PAPER / f"{c}.toml", ["env.profile=plain"]) for c in report.CLAIM_IDS}
+    assert by["online-2m"].qlearning.prior == "linear" and by["online-2m"].env.start_distance_m == 2
+    assert by["online-2m"].experiment.trajectory_seeds > 0
+    assert by["no-bootstrap"].qlearning.prior == "none"
+    assert by["layered-4m"].qlearning.prior == "ran" and by["layered-4m"].env.start_distance_m == 4
+    assert by["layered-4m"].experiment.controllers == ("linear", "ran", "qran")
+    assert dict(by["action-set"].sweep) == {"qlearning.actions": ([-8.0, 8.0],
+                                                                  [-8.0, -4.0, 0.0, 4.0, 8.0])}
+    assert dict(by["basis"].sweep) == {"ran.basis": ("gaussian", "quadratic")}
+    if "paper" in PROFILES:  # the calibrated profile, once it exists, loads as given
+        cfg = cfg_mod.load(PAPER / "online-2m.toml")
+        assert cfg.env_profile == "paper"
+        assert all(getattr(cfg.env, k) == v for k, v in PROFILES["paper"].items())
+
+
+def test_plan_names_overrides_and_dynamics():
+    exps = reproduce.plan(["action-set", "online-2m"], "both", "plain", 4, 7, ["env.t_max=99"])
+    assert [e.name for e in exps] == ["action-set-kinematic", "action-set-mjx",
+                                      "online-2m-kinematic", "online-2m-mjx"]
+    assert [e.config.env.dynamics for e in exps] == ["kinematic", "mjx"] * 2
+    for e in exps:
+        assert e.config.experiment.seeds == 4 and e.config.experiment.root_seed == 7
+        assert e.config.env.t_max == 99 and e.config.env_profile == "plain"
+    assert exps[1].cost > exps[0].cost  # MJX weighs more in the ETA
+    one = reproduce.plan(["basis"], "kinematic", None, None, None)[0]
+    assert one.name == "basis" and one.config.experiment.seeds == 256
+    assert reproduce.parse_claims(None) == list(report.CLAIM_IDS)
+    assert reproduce.parse_claims("basis, online-2m") == ["online-2m", "basis"]
+
+
+def test_compile_cache_is_configured(tmp_path, monkeypatch):
+    import jax
+
+    calls = []
+    monkeypatch.setattr(jax.config, "update", lambda k, v: calls.append((k, v)))
+    path = reproduce.enable_compile_cache(tmp_path / "cc")
+    assert calls == [("jax_compilation_cache_dir", str(tmp_path / "cc"))] and path.is_dir()
+    monkeypatch.setenv("QRAN_COMPILE_CACHE", str(tmp_path / "env"))
+    assert reproduce.default_cache_dir() == tmp_path / "env"
+    monkeypatch.delenv("QRAN_COMPILE_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert reproduce.default_cache_dir() == tmp_path / "xdg" / "qran_jax" / "jax-cache"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--only", "online-2m,nope"], "unknown claim 'nope'; allowed: online-2m, no-bootstrap"),
+    (["--profile", "nope"], "--profile 'nope' is not a simulation profile; allowed: plain"),
+    (["--seeds", "0"], "--seeds 0: must be at least 1"),
+    (["--set", "ran.eta_0=1"], "unknown key [ran] eta_0"),
+    (["--report-only"], "--report-only:"),
+])
+def test_bad_input_is_one_line_and_status_2(tmp_path, capsys, args, message):
+    out = tmp_path / "out"
+    assert cli.main(["reproduce", "--out", str(out), "--no-compile-cache", *args]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qran: error: ") and message in lines[0]
+    assert not out.exists()
+
+
+def test_existing_directory_needs_force(tmp_path, capsys):
+    (tmp_path / "out").mkdir()
+    assert cli.main(["reproduce", "--out", str(tmp_path / "out"), "--no-compile-cache",
+                     "--profile", "plain"]) == 2
+    assert "exists; pass --force" in capsys.readouterr().err
+    assert not list((tmp_path / "out").iterdir())
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("repro") / "out"
+    assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--out", str(out)]) == 0
+    return out
+
+
+def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
+    text = (tiny / "REPORT.md").read_text()
+    table = text.split("## Verdicts")[1].split("## The rule")[0]
+    for claim in report.CLAIM_IDS:
+        assert table.count(f"| {claim}: ") == 1, claim
+    assert table.count("**not run**") == len(report.CLAIM_IDS) - 1
+    assert text.count(report.RULE) == 1
+    run = tiny / "runs" / "online-2m"
+    assert sorted(p.name for p in run.iterdir()) == ["config.json", "metrics.npz", "summary.json"]
+    config = json.loads((run / "config.json").read_text())
+    meta = config["reproduce"]
+    assert meta["claim"] == "online-2m" and meta["seeds"] == 2 and meta["profile"] == "plain"
+    stripped = {k: v for k, v in config.items() if k not in ("versions", "reproduce")}
+    assert meta["config_hash"] == report.config_hash(stripped)
+    assert meta["groups"] and meta["groups"][0]["agent_steps"] > 0
+    assert meta["config_hash"][:16] in text and "root_seed 0: seeds 0..1" in text
+    figures = sorted(p.name for p in (tiny / "figures").iterdir())
+    assert figures == [f"online-2m-{k}.png" for k in ("learning", "neurons", "policy",
+                                                        "profiles", "trajectories")]
+    for name in figures:
+        assert (tiny / "figures" / name).read_bytes()[:8] == PNG
+        assert f"(figures/{name})" in text
+    rep = json.loads((tiny / "report.json").read_text())
+    assert [c["claim"] for c in rep["claims"]] == list(report.CLAIM_IDS)
+    assert rep["provenance"]["versions"]["scipy"] and "device_kind" in rep["provenance"]["device"]
+
+
+def test_report_only_redraws_the_same_tables(tiny):
+    before = (tiny / "REPORT.md").read_text()
+    assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--report-only",
+                     "--out", str(tiny)]) == 0
+    after = (tiny / "REPORT.md").read_text()
+
+    def tables(text):  # everything but the wall-time line of the invocation
+        return [ln for ln in text.splitlines() if not ln.startswith("- wall time:")]
+
+    assert tables(after) == tables(before)
+
+
+@pytest.mark.parametrize("figure", [f for f in plots.FIGURES if f != "sweep"])
+def test_qran_plot_redraws_a_reproduce_run(tiny, figure, tmp_path):
+    out = tmp_path / f"{figure}.png"
+    assert cli.main(["plot", str(tiny / "runs" / "online-2m"), "--figure", figure,
+                     "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == PNG
+
+
+def test_sweep_figure_refuses_a_run_without_sweep(tiny, capsys):
+    assert cli.main(["plot", str(tiny / "runs" / "online-2m"), "--figure", "sweep"]) == 2
+    assert "not a sweep run" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_every_claim_tiny_then_one_claim_again(tmp_path):
+    out = tmp_path / "all"
+    assert cli.main(["reproduce", *TINY, "--out", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert all(c["verdict"] in (report.HOLDS, report.FAILS, report.INCONCLUSIVE)
+               for c in rep["claims"])
+    for claim in ("action-set", "basis"):
+        cfg = json.loads((out / "runs" / claim / "config.json").read_text())
+        assert len(cfg["reproduce"]["groups"]) == 2  # the swept field is static
+    with np.load(out / "runs" / "action-set" / "metrics.npz") as npz:
+        assert npz["eval_qran_success"].shape == (2, 2, 2)
+    before = (out / "runs" / "online-2m" / "metrics.npz").read_bytes()
+    assert cli.main(["reproduce", *TINY, "--only", "basis", "--force", "--out", str(out)]) == 0
+    assert (out / "runs" / "online-2m" / "metrics.npz").read_bytes() == before  # kept
+    assert "**not run**" not in (out / "REPORT.md").read_text()

@@ -1,0 +1,188 @@
+"""Variants beyond the paper: one RAN per action, P in the state, a bounded centre step, reward
+scaling. Each default is the paper's reading (tests/test_engine.py pins the default run)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qran_jax import config as C
+from qran_jax import engine, envs, policy_probe, qlearning, ran
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = envs.EnvParams()
+RAN = ran.RANConfig(capacity=16)
+KEY = jax.random.key(0)
+
+
+def learn_many(ran_cfg, q_cfg, net, samples):
+    """Non-terminal transitions (s, a, r, s') learned in turn (terminal ones where r = 1)."""
+    step = jax.jit(lambda n, s, a, r, s2: qlearning.learn(ran_cfg, q_cfg, n, s, a, r, s2,
+                                                          r == 1.0))
+    infos = []
+    for s, a, r, s2 in samples:
+        net, info = step(net, jnp.asarray(s, jnp.float32), jnp.int32(a), jnp.float32(r),
+                         jnp.asarray(s2, jnp.float32))
+        infos.append(info)
+    return net, infos
+
+
+def random_samples(n, action, seed, dim=2):
+    rng = np.random.default_rng(seed)
+    return [(rng.uniform(0, 1, dim), action, rng.choice([1.0, -0.2, -0.001]),
+             rng.uniform(0, 1, dim)) for _ in range(n)]
+
+
+def test_per_action_net_u_minus8_sample_never_moves_a_u_plus8_neuron():
+    q = qlearning.QConfig(q_form="per_action")
+    net = qlearning.init_net(RAN, q, KEY)
+    assert net.centers.shape == (2, 16, 2)  # input [alpha, beta], one net per action
+    net, _ = learn_many(RAN, q, net, random_samples(30, 1, seed=1))  # u = +8 samples
+    assert int(net.count[1]) > 1 and int(net.count[0]) == 0
+    plus8 = jax.tree.map(lambda x: np.asarray(x[1]), net)
+    net, infos = learn_many(RAN, q, net, random_samples(60, 0, seed=2))  # u = -8 samples
+    assert int(net.count[0]) > 1 and any(bool(i.inserted) for i in infos)
+    for name, before, after in zip(plus8._fields, plus8, jax.tree.map(lambda x: x[1], net),
+                                   strict=True):
+        np.testing.assert_array_equal(np.asarray(after), before, err_msg=name)
+    # Q(s, u) of each action is its own net's output
+    s = jnp.array([0.3, 0.7])
+    expected = [ran.predict(RAN, jax.tree.map(lambda x, i=i: x[i], net), s) for i in range(2)]
+    np.testing.assert_allclose(qlearning.q_values(RAN, net, q, s), expected, rtol=1e-6)
+    assert qlearning.net_stats(q, net).neurons == int(net.count.sum())
+
+
+def test_joint_net_lets_a_u_minus8_sample_move_a_u_plus8_neuron():
+    """The contrast: in the paper's joint net the action is one more input dimension."""
+    q = qlearning.QConfig()
+    net = qlearning.init_net(RAN, q, KEY)
+    net, _ = learn_many(RAN, q, net, random_samples(30, 1, seed=1))
+    before = np.asarray(net.weights[: int(net.count)])
+    lms_only = ran.RANConfig(capacity=16, err_threshold=100.0)  # this sample cannot insert
+    net, _ = learn_many(lms_only, q, net,
+                        [(np.array([0.5, 0.5]), 0, -0.001, np.array([0.5, 0.5]))])
+    assert not np.array_equal(np.asarray(net.weights[: len(before)]), before)
+
+
+def test_state_with_p_hat_and_input_dims():
+    obs = jnp.array([[30.0, 0.0, 0.0], [60.0, 80.0, -60.0], [75.0, -80.0, 60.0], [0.0, 8, 6]])
+    default = qlearning.learner_state(qlearning.QConfig(), obs, ENV)
+    np.testing.assert_array_equal(default, envs.learner_input(obs, ENV))  # the paper's state
+    q = qlearning.QConfig(state="alpha_beta_p")
+    s = qlearning.learner_state(q, obs, ENV)
+    np.testing.assert_allclose(s[:, :2], default)
+    np.testing.assert_allclose(s[:, 2], [0.5, 1.0, 1.0, 0.0])  # P_hat / 60 deg, clipped
+    assert qlearning.input_dim(q) == 4
+    assert qlearning.init_net(RAN, q, KEY).centers.shape == (16, 4)
+    per = qlearning.QConfig(state="alpha_beta_p", q_form="per_action")
+    assert qlearning.init_net(RAN, per, KEY).centers.shape == (2, 16, 3)
+    net, _ = learn_many(RAN, q, qlearning.init_net(RAN, q, KEY), random_samples(5, 1, 3, dim=3))
+    assert int(net.count) >= 1 and qlearning.q_values(RAN, net, q, s[0]).shape == (2,)
+    # the health grid takes P slices, the Q grid stays (G, G, A)
+    qg, _, _ = policy_probe.q_grid(RAN, net, q, ENV, 5)
+    assert qg.shape == (5, 5, 2)
+    assert policy_probe._health_obs(q, ENV, 5).shape == (policy_probe.P_SLICES * 5, 5, 3)
+
+
+def _lms_case(cfg, seed=0, scale=1.0):
+    """A net with 5 neurons and a sample whose LMS branch runs (no insertion)."""
+    rng = np.random.default_rng(seed)
+    state = ran.init(cfg)._replace(
+        centers=ran.init(cfg).centers.at[:5].set(rng.uniform(0.3, 0.7, (5, 3))),
+        widths=ran.init(cfg).widths.at[:5].set(rng.uniform(0.05, 0.3, 5)),
+        weights=ran.init(cfg).weights.at[:5].set(scale * rng.normal(size=5)),
+        count=jnp.int32(5))
+    x = jnp.asarray(rng.uniform(0.3, 0.7, 3), jnp.float32)
+    return state, x
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_clipped_centre_step_never_exceeds_its_bound(seed):
+    base = ran.RANConfig(capacity=8, err_threshold=100.0)  # LMS branch only
+    state, x = _lms_case(base, seed, scale=20.0)  # large weights: large gradient steps
+    target = 5.0
+    for clip in (1.0, 0.1):
+        cfg = ran.RANConfig(capacity=8, err_threshold=100.0, center_step="clipped",
+                            center_clip=clip)
+        new, info = ran.update(cfg, state, x, target)
+        assert not bool(info.inserted)
+        move = np.linalg.norm(np.asarray(new.centers - state.centers), axis=-1)[:5]
+        bound = clip * np.asarray(state.widths[:5])
+        assert (move <= bound * (1 + 1e-5)).all()
+        # weights and bias take the same LMS step as the unbounded update
+        free, _ = ran.update(base, state, x, target)
+        np.testing.assert_array_equal(new.weights, free.weights)
+        free_move = np.asarray(free.centers - state.centers)[:5]
+        cut = np.linalg.norm(free_move, axis=-1) > bound
+        assert cut.any() or clip == 1.0
+        np.testing.assert_allclose(move[cut], bound[cut], rtol=1e-5)  # cut to the bound ...
+        got = np.asarray(new.centers - state.centers)[:5]
+        np.testing.assert_allclose(got[~cut], free_move[~cut], rtol=1e-6)  # ... or untouched
+        cos = np.sum(got * free_move, -1) / np.maximum(move * np.linalg.norm(free_move, axis=-1),
+                                                        1e-30)
+        np.testing.assert_allclose(cos[move > 0], 1.0, atol=1e-5)  # direction kept
+    none = ran.RANConfig(capacity=8, err_threshold=100.0, center_step="none")
+    np.testing.assert_array_equal(ran.update(none, state, x, target)[0].centers, state.centers)
+
+
+def test_default_centre_step_is_the_gradient_update():
+    """"unbounded" (the default) is eq. (10)'s gradient step, mu += eta delta w dphi/dmu."""
+    cfg = ran.RANConfig(capacity=8, err_threshold=100.0)
+    assert cfg.center_step == "unbounded"
+    state, x = _lms_case(cfg, 3, scale=2.0)
+    new, info = ran.update(cfg, state, x, 1.0)
+    dphi = jax.jacobian(lambda mu: ran.features(cfg, state._replace(centers=mu), x))(
+        state.centers)  # [K, K, D]
+    grad = jnp.einsum("kkd->kd", dphi)
+    expected = state.centers + state.eta * info.error * state.weights[:, None] * grad
+    np.testing.assert_allclose(new.centers, expected, rtol=1e-5, atol=1e-7)
+    huge = ran.RANConfig(capacity=8, err_threshold=100.0, center_step="clipped", center_clip=1e9)
+    np.testing.assert_array_equal(ran.update(huge, state, x, 1.0)[0].centers, new.centers)
+
+
+def test_reward_scale_multiplies_the_learners_rewards_only():
+    s, s2 = jnp.array([0.2, 0.4]), jnp.array([0.3, 0.5])
+    net = qlearning.init_net(RAN, qlearning.QConfig(), KEY)
+    for k in (1.0, 3.0):
+        q = qlearning.QConfig(reward_scale=k)
+        _, info = qlearning.learn(RAN, q, net, s, jnp.int32(1), jnp.float32(-0.2), s2,
+                                  jnp.bool_(True))
+        assert float(info.target) == pytest.approx(-0.2 * k)
+    one = qlearning.learn(RAN, qlearning.QConfig(reward_scale=1.0), net, s, 1, -0.2, s2, False)
+    default = qlearning.learn(RAN, qlearning.QConfig(), net, s, 1, -0.2, s2, False)
+    for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(default), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_variant_fields_load_and_are_checked():
+    cfg = C.load(ROOT / "configs" / "quickstart.toml", [
+        "qlearning.q_form='per_action'", "qlearning.state='alpha_beta_p'",
+        "qlearning.reward_scale=10", "ran.center_step='clipped'", "ran.center_clip=0.5"])
+    assert (cfg.qlearning.q_form, cfg.qlearning.state, cfg.qlearning.reward_scale) == (
+        "per_action", "alpha_beta_p", 10.0)
+    assert (cfg.ran.center_step, cfg.ran.center_clip) == ("clipped", 0.5)
+    for bad, key in (("qlearning.q_form='both'", "q_form"),
+                     ("qlearning.reward_scale=0", "reward_scale"),
+                     ("ran.center_step='small'", "center_step"),
+                     ("ran.center_clip=-1", "center_clip")):
+        with pytest.raises(C.ConfigError, match=key):
+            C.load(ROOT / "configs" / "quickstart.toml", [bad])
+
+
+def test_variants_run_through_the_engine():
+    sets = ["experiment.train_episodes=2", "experiment.eval_poses=1", "experiment.chunk_steps=300",
+            "experiment.trajectory_seeds=0", "experiment.controllers=['qran']",
+            "env.sensing='ideal'", "env.dynamics='kinematic'",
+            "ran.capacity=32", "experiment.seeds=2", "env.t_max=150",
+            "qlearning.q_form='per_action'", "qlearning.state='alpha_beta_p'",
+            "ran.center_step='clipped'", "qlearning.reward_scale=2.0"]
+    res = engine.run(C.load(ROOT / "configs" / "quickstart.toml", sets), progress=False)
+    assert (res.train.neurons[0, :, -1] >= 2).all()  # at least one neuron per action's net
+    np.testing.assert_array_equal(res.train.examples[0, :, -1], res.train.steps[0].sum(1))
+    assert np.isfinite(res.probe["health_max_abs_q"]).all()
+    np.testing.assert_allclose(res.probe["return_bounds"][0], 2 * np.array(
+        [-0.2 - 0.199 / (1 - 0.99**150), 1.0]), rtol=1e-5)
