@@ -214,7 +214,7 @@ def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
         net=qlearning.init_net(c.ran, c.q, jax.random.fold_in(setup.key, Q_INIT)),
         prior_net=supervised_net(setup, needs_sup),
         steps=jnp.zeros((), jnp.int32), episode=jnp.zeros((), jnp.int32),
-        ep_return=jnp.zeros((), jnp.float32), ep_steps=jnp.zeros((), jnp.int32),
+        ep_return=jnp.zeros((), jnp.result_type(float)), ep_steps=jnp.zeros((), jnp.int32),
         diverged=jnp.zeros((), bool), log=log, health=qlearning.init_health(),
     )
 

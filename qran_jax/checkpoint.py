@@ -160,10 +160,16 @@ def read_state(directory: str | Path) -> State:
 
 
 def versions() -> dict[str, str]:
-    """What a resumed run must share with the run that wrote the checkpoint."""
+    """What a resumed run must share with the run that wrote the checkpoint.
+
+    The device count is among them: it sets the padded batch size, and XLA's CPU code for a
+    batch of another size can round differently (an agent's numbers are not always independent
+    of its batch; tests/test_engine.py checks small nets only).
+    """
     from qran_jax import __version__
 
-    return {"qran_jax": __version__, "jax": jax.__version__, "backend": jax.default_backend()}
+    return {"qran_jax": __version__, "jax": jax.__version__, "backend": jax.default_backend(),
+            "devices": str(jax.device_count())}
 
 
 class Saver:

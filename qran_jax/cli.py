@@ -8,8 +8,14 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from qran_jax import __version__
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from qran_jax.checkpoint import Saver
 
 
 class UsageError(Exception):
@@ -80,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
     return _report_divergence(summary, out)
 
 
-def _checkpointing(args: argparse.Namespace, config_dict: dict):
+def _checkpointing(args: argparse.Namespace, config_dict: dict) -> tuple[Path, Saver | None]:
     """(output directory, ``checkpoint.Saver`` or None) for ``--checkpoint-every``/``--resume``."""
     import shutil
     from pathlib import Path
@@ -106,7 +112,7 @@ def _checkpointing(args: argparse.Namespace, config_dict: dict):
 VERSION_KEYS = ("qran_jax", "jax", "mujoco", "backend")  # compared on a rerun of config.json
 
 
-def _warn_versions(path: str, saved) -> None:
+def _warn_versions(path: str, saved: object) -> None:
     """One warning line on stderr if config.json was written by other versions than these."""
     if not isinstance(saved, dict):
         return

@@ -75,14 +75,8 @@ def with_keys(setup: Setup) -> Setup:
 
 @functools.partial(jax.jit, static_argnames=("n_episodes", "needs_sup"))
 def init_batch(setups: Setup, n_episodes: int, needs_sup: bool) -> Agent:
-    """``init_agent`` for every row of ``setups`` (raw keys).
-
-    The episode return is carried in the default float dtype: ``init_agent`` makes it float32,
-    but in 64-bit mode (``Program.precision``) rewards are float64, and a scan's carry must keep
-    its dtype (a no-op otherwise).
-    """
-    agents = jax.vmap(lambda s: init_agent(with_keys(s), n_episodes, needs_sup))(setups)
-    return agents._replace(ep_return=agents.ep_return.astype(jnp.result_type(float)))
+    """``init_agent`` for every row of ``setups`` (raw keys)."""
+    return jax.vmap(lambda s: init_agent(with_keys(s), n_episodes, needs_sup))(setups)
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps", "n_episodes"), donate_argnames="agents")
@@ -453,11 +447,11 @@ class Program:
             res = self.run_group(group, report if bar else None, saver, index)
             done_before += len(group.indices) * exp.seeds * exp.train_episodes
             steps_before += int(res.log.steps.sum())
-            per_cond.update(_split_group(res, group, exp))
-        return _assemble(per_cond, self.labels, exp.controllers)
+            per_cond.update(split_group(res, group, exp))
+        return assemble(per_cond, self.labels, exp.controllers)
 
 
-def _split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
+def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
     """A group's agent-major arrays cut into per-condition (log, outcomes, trajectories, probe)."""
     k = min(exp.trajectory_seeds, exp.seeds)
     out = {}
@@ -474,7 +468,7 @@ def _split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[
     return out
 
 
-def _assemble(per_cond: dict[int, tuple], labels, controllers) -> Results:
+def assemble(per_cond: dict[int, tuple], labels, controllers) -> Results:
     """Stacks per-condition pieces along a leading condition axis."""
     order = [per_cond[i] for i in range(len(labels))]
     train = _stack([o[0] for o in order])

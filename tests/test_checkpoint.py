@@ -156,7 +156,7 @@ def test_resume_refuses_other_versions_and_damaged_files(tmp_path, capsys, monke
     ck = tmp_path / "run.ckpt"
     checkpoint.Saver(ck, C.load(path).to_dict(), every=1)._write_state(0, 0, None)
     monkeypatch.setattr(checkpoint, "versions", lambda: {"qran_jax": "9.9", "jax": "0",
-                                                         "backend": "cpu"})
+                                                         "backend": "cpu", "devices": "1"})
     assert cli.main(["run", str(path), "--resume", str(ck), "--quiet"]) == 2
     line = one_error_line(capsys.readouterr().err)
     assert "(now 9.9)" in line and "not be bit-identical" in line

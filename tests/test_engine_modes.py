@@ -275,3 +275,35 @@ def test_bootstrap_mean_ci_matches_scipy_percentile_bootstrap():
     assert hi == pytest.approx(ref.high, abs=0.1 * (hi - lo))
     half = 1.959964 * values.std(ddof=1) / np.sqrt(values.size)  # the normal approximation
     assert (hi - lo) / 2 == pytest.approx(half, rel=0.1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Regression of learning (slow)
+
+# The README's main job (configs/quickstart.toml, copied here so that edits of the shipped config
+# do not move the band): the linear prior vs Q-RAN bootstrapped by it, 64 seeds x 10 shared poses,
+# camera sensing, 25 episodes from about 2 m. Measured on the 2-core CPU when this test was
+# written: Q-RAN success 0.083 with these 64 seeds (53 of 640) and 0.073 with 256 seeds, linear
+# 1.000, final neurons 37.5 (64 seeds) and 35.7 (256). The bands are the 0.05% and 99.95%
+# quantiles of the 64-seed mean over 20000 resamples of the 256 seeds (success [0.008, 0.180],
+# neurons [30.2, 42.3]), rounded outward: a run outside them is a change in learning, not noise.
+MAIN_JOB = {
+    "experiment": {"name": "quickstart", "seeds": 64, "train_episodes": 25, "eval_poses": 10,
+                   "controllers": ["linear", "qran"], "chunk_steps": 2500,
+                   "trajectory_seeds": 0},
+    "env": {"dynamics": "kinematic", "sensing": "camera", "start_distance_m": 2.0},
+    "ran": {"capacity": 512}, "qlearning": {"prior": "linear"},
+}
+QRAN_SUCCESS_BAND = (0.008, 0.18)
+NEURONS_BAND = (30.0, 43.0)
+
+
+@pytest.mark.slow
+def test_qran_learning_on_the_main_job_stays_in_its_band():
+    res = engine.run(C.from_dict(MAIN_JOB), progress=False)
+    qran_rate = float(np.asarray(res.eval["qran"].success).mean())
+    assert QRAN_SUCCESS_BAND[0] <= qran_rate <= QRAN_SUCCESS_BAND[1], qran_rate
+    assert float(np.asarray(res.eval["linear"].success).mean()) >= 0.98
+    neurons = float(np.asarray(res.train.neurons)[0, :, -1].mean())
+    assert NEURONS_BAND[0] <= neurons <= NEURONS_BAND[1], neurons
+    assert not np.asarray(res.train.diverged).any()
