@@ -956,6 +956,33 @@ def _zero_share(run: RunData, c: int) -> tuple[float, float]:
     return float(np.mean(allv == 0.0)), float(np.mean(np.abs(allv)))
 
 
+def no_gain_rows(name_a: str, name_b: str, a: tuple, b: tuple, paper: str,
+                 primary: bool) -> list[Row]:
+    """Rows for a claimed "no gain" of condition a over b: success gain, steps saved.
+
+    Args:
+      name_a, name_b: how the report names the two conditions.
+      a, b: (success [S, P], steps [S, P]) of each condition's greedy Q-RAN.
+      paper: the paper's side of the comparison.
+      primary: the rows decide the claim's verdict.
+    """
+    (sa, ta), (sb, tb) = a, b
+    ra, rb, ma, mb = rate_stats(sa), rate_stats(sb), steps_stats(sa, ta), steps_stats(sb, tb)
+    d_rate, d_steps = rate_diff(sa, sb), steps_diff(sb, tb, sa, ta)
+    mw = mannwhitney_p(per_seed_mean_steps(sa, ta), per_seed_mean_steps(sb, tb))
+    return [
+        Row(f"success gain of {name_a} over {name_b}", paper,
+            f"{fmt(ra['rate'])} vs {fmt(rb['rate'])}: {fmt_diff(d_rate)}",
+            f"Fisher {fmt_p(fisher_p(ra['k'], ra['n'], rb['k'], rb['n']))}",
+            verdict_no_gain(*d_rate["ci"], MARGIN_RATE, +1), primary),
+        Row(f"steps saved by {name_a} against {name_b}", paper,
+            f"{fmt(ma['mean'], '.1f')} vs {fmt(mb['mean'], '.1f')}: saved "
+            f"{fmt_diff(d_steps, '+.1f')}",
+            f"Mann-Whitney (per-seed means) {fmt_p(mw)}",
+            verdict_no_gain(*d_steps["ci"], MARGIN_STEPS, +1), primary),
+    ]
+
+
 def analyze_action_set(run: RunData) -> ClaimResult:
     """Claim 4: the five-action set gains nothing over the bang-bang set."""
     res = ClaimResult(CLAIM_BY_ID["action-set"], "", run.name)
@@ -968,18 +995,9 @@ def analyze_action_set(run: RunData) -> ClaimResult:
     s2, t2, _ = run.eval("qran", c2)
     s5, t5, _ = run.eval("qran", c5)
     r2, r5, st2, st5 = rate_stats(s2), rate_stats(s5), steps_stats(s2, t2), steps_stats(s5, t5)
-    d_rate, d_steps = rate_diff(s5, s2), steps_diff(s2, t2, s5, t5)
+    res.rows += no_gain_rows("{-8, -4, 0, 4, 8}", "{-8, 8}", (s5, t5), (s2, t2),
+                             "none (did not outperform)", primary=True)
     res.rows += [
-        Row("success gain of {-8, -4, 0, 4, 8} over {-8, 8}", "none (did not outperform)",
-            f"{fmt(r5['rate'])} vs {fmt(r2['rate'])}: {fmt_diff(d_rate)}",
-            f"Fisher {fmt_p(fisher_p(r5['k'], r5['n'], r2['k'], r2['n']))}",
-            verdict_no_gain(*d_rate["ci"], MARGIN_RATE, +1), True),
-        Row("steps saved by {-8, -4, 0, 4, 8} against {-8, 8}", "none (did not outperform)",
-            f"{fmt(st5['mean'], '.1f')} vs {fmt(st2['mean'], '.1f')}: saved "
-            f"{fmt_diff(d_steps, '+.1f')}",
-            f"Mann-Whitney (per-seed means) "
-            f"{fmt_p(mannwhitney_p(per_seed_mean_steps(s5, t5), per_seed_mean_steps(s2, t2)))}",
-            verdict_no_gain(*d_steps["ci"], MARGIN_STEPS, +1), True),
         Row("Q-RAN {-8, 8}: success rate; steps", "best results (Section V-A)",
             f"{fmt_rate(r2)}; {fmt_steps(st2)}", "-", NO_VERDICT),
         Row("Q-RAN {-8, -4, 0, 4, 8}: success rate; steps", "(not reported)",
@@ -1065,20 +1083,9 @@ def analyze_basis(run: RunData) -> ClaimResult:
                                 "-", NO_VERDICT))
     sg, stg, _ = run.eval("qran", cg)
     sq, stq, _ = run.eval("qran", cq)
-    rg, rq, mg, mq = rate_stats(sg), rate_stats(sq), steps_stats(sg, stg), steps_stats(sq, stq)
-    d_rate, d_steps = rate_diff(sg, sq), steps_diff(sq, stq, sg, stg)
-    res.rows += [
-        Row("success gain of the Gaussian over the quadratic basis", "none (implied)",
-            f"{fmt(rg['rate'])} vs {fmt(rq['rate'])}: {fmt_diff(d_rate)}",
-            f"Fisher {fmt_p(fisher_p(rg['k'], rg['n'], rq['k'], rq['n']))}",
-            verdict_no_gain(*d_rate["ci"], MARGIN_RATE, +1)),
-        Row("steps saved by the Gaussian against the quadratic basis", "none (implied)",
-            f"{fmt(mg['mean'], '.1f')} vs {fmt(mq['mean'], '.1f')}: saved "
-            f"{fmt_diff(d_steps, '+.1f')}",
-            f"Mann-Whitney (per-seed means) "
-            f"{fmt_p(mannwhitney_p(per_seed_mean_steps(sg, stg), per_seed_mean_steps(sq, stq)))}",
-            verdict_no_gain(*d_steps["ci"], MARGIN_STEPS, +1)),
-    ]
+    rg, rq = rate_stats(sg), rate_stats(sq)
+    res.rows += no_gain_rows("the Gaussian", "the quadratic basis", (sg, stg), (sq, stq),
+                             "none (implied)", primary=False)
     for name, c in (("Gaussian", cg), ("quadratic", cq)):
         n = run.train("neurons", c)
         if n.shape[1]:
