@@ -566,17 +566,11 @@ def load_arrays(run_dir: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict
     Raises:
       PlotError: the directory or one of the two files is missing.
     """
-    import json
-
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise PlotError(f"run directory {run_dir} not found")
-    for name in ("metrics.npz", "config.json"):
-        if not (run_dir / name).is_file():
-            raise PlotError(f"{run_dir / name} not found (written by `qran run`)")
-    with np.load(run_dir / "metrics.npz") as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    return arrays, json.loads((run_dir / "config.json").read_text())
+    try:
+        run = report.load_run(run_dir)
+    except report.ReportError as err:  # the same one-line messages, as the plotting error
+        raise PlotError(str(err)) from None
+    return run.arrays, run.config
 
 
 def draw(run_dir: str | os.PathLike, figure: str, condition: int = 0) -> Figure:
