@@ -168,7 +168,11 @@ def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
         health=health,
     )
     active = agent.episode < n_episodes
-    return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, agent)
+    # A frozen agent's episode index is out of range, so its log write was dropped already:
+    # selecting the [n_episodes] buffers too would cost O(n_episodes) per step.
+    kept = jax.tree.map(lambda n, o: jnp.where(active, n, o), new._replace(log=None),
+                        agent._replace(log=None))
+    return kept._replace(log=new.log)
 
 
 def collect_demo(setup: Setup) -> tuple[jax.Array, jax.Array]:

@@ -55,6 +55,12 @@ class ExperimentConfig:
         Section V-B), "qran" (greedy on the learned Q, eq. 4).
       chunk_steps: agent steps per compiled training chunk (progress is printed between chunks).
       trajectory_seeds: seeds whose evaluation trajectories are saved (all seeds' outcomes are).
+      start_capacity: 0 (the default) trains in buffers of ``ran.capacity`` slots; N > 0 starts
+        the Q-RAN's padded buffers at N slots and doubles them between chunks as the nets grow,
+        up to ``ran.capacity``, so the work per step follows the neurons in use (a speed option,
+        docs/benchmarks.md). The numbers are those of full buffers up to float rounding only:
+        XLA rounds the same sums differently at different buffer sizes, and the slots follow
+        the batch's largest net, so a seed's numbers then depend on its batch at that level.
     """
 
     name: str = "experiment"
@@ -65,6 +71,7 @@ class ExperimentConfig:
     controllers: tuple[str, ...] = ("linear", "qran")
     chunk_steps: int = 2000
     trajectory_seeds: int = 4
+    start_capacity: int = 0
 
     def __post_init__(self) -> None:
         own = "ExperimentConfig"
@@ -74,6 +81,7 @@ class ExperimentConfig:
         check_int(own, "eval_poses", self.eval_poses, 1)
         check_int(own, "chunk_steps", self.chunk_steps, 1)
         check_int(own, "trajectory_seeds", self.trajectory_seeds, 0)
+        check_int(own, "start_capacity", self.start_capacity, 0)
         if not self.controllers:
             raise ValueError(f"{own}.controllers is empty; allowed: {', '.join(CONTROLLERS)}")
         for name in self.controllers:

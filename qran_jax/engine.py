@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax import policy_probe, qlearning, sharding
+from qran_jax import policy_probe, qlearning, ran, sharding
 from qran_jax.agent import (
     TRAJ_FIELDS,
     Agent,
@@ -128,6 +128,25 @@ def probe_batch(setups: Setup, nets, alpha_deg, beta_deg, mask, n_grid: int):
         return q, policy_probe.agreement(c.ran, net, c.q, c.env, c.controller, a, b, m)
 
     return jax.vmap(one)(setups, nets, alpha_deg, beta_deg, mask)
+
+
+def working_slots(count: int, slots: int, start: int, capacity: int) -> int:
+    """Slots for nets of up to ``count`` neurons: ``start`` doubled while 3/4 full, at most
+    ``capacity``, never fewer than ``slots`` (buffers only grow during training)."""
+    n = start
+    while n < capacity and 4 * count > 3 * n:
+        n *= 2
+    return min(max(n, slots), capacity)
+
+
+def _slots(net) -> int | None:
+    """The padded slots of a Q-network's RAN buffers, or None if it has none (the MLP)."""
+    return ran.slots(net) if isinstance(net, ran.RANState) else None
+
+
+def _max_count(net: ran.RANState) -> int:
+    """The largest neuron count over every agent (and per-action net) of a batch."""
+    return int(np.max(np.asarray(net.count)))
 
 
 class Progress:
@@ -263,6 +282,11 @@ class Program:
               on_chunk: Callable[[int, Agent], None] | None = None) -> Agent:
         """Initializes and trains the group's agents until every one has finished its episodes.
 
+        With ``experiment.start_capacity`` > 0 the Q-RANs train in padded buffers of that many
+        slots that double between chunks as the nets grow (``grow_chunk``), and the frozen
+        supervised net is cut to the slots it uses; the agents returned (and passed to
+        ``on_chunk``) then have the working slots, and ``full_slots`` pads them back.
+
         Args:
           group, setups: the compile group and its (sharded) setups.
           progress: called with (episodes done, agent steps) after every chunk.
@@ -274,16 +298,66 @@ class Program:
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
         n_ep = exp.train_episodes
         first, agents = start if start is not None else (0, self.init(group, setups))
+        agents = self._fit_slots(group, agents, shrink=True)
         for i in range(first, self.max_chunks(group)):
             if n_ep == 0 or np.asarray(agents.episode)[:n_real].min() >= n_ep:
                 break
-            agents = self.chunk(setups, agents)
+            agents = self.grow_chunk(group, setups, agents)
             if progress is not None:
                 progress(int(np.minimum(np.asarray(agents.episode)[:n_real], n_ep).sum()),
                          int(np.asarray(agents.steps)[:n_real].sum()))
             if on_chunk is not None:
                 on_chunk(i + 1, agents)
         return agents
+
+    def grow_chunk(self, group: Group, setups: Setup, agents: Agent) -> Agent:
+        """``chunk`` in the agents' working slots, doubled first where a net is 3/4 full.
+
+        A chunk in which some net would grow past its slots (its ``count`` exceeds them: the
+        insertion was dropped) is run again from its start in twice the slots, so no insertion is
+        ever lost and ``ran.capacity`` alone bounds the nets (saturation as in full buffers).
+        Without ``experiment.start_capacity`` it is ``chunk``.
+        """
+        cap = group.conditions[0].ran.capacity
+        if not self.experiment.start_capacity:
+            return self.chunk(setups, agents)
+        while True:
+            agents = self._fit_slots(group, agents)
+            slots = _slots(agents.net)
+            if slots is None or slots >= cap:
+                return self.chunk(setups, agents)
+            trained = self.chunk(setups, jax.tree.map(jnp.copy, agents))  # keep ours: no donation
+            if _max_count(trained.net) <= slots:
+                return trained
+            agents = agents._replace(net=ran.resize(agents.net, min(2 * slots, cap)))
+
+    def _fit_slots(self, group: Group, agents: Agent, shrink: bool = False) -> Agent:
+        """The agents with the Q-RANs' working slots for their counts and the prior net cut.
+
+        The Q-RANs' buffers only grow unless ``shrink`` (fresh or restored agents).
+        """
+        start = self.experiment.start_capacity
+        if not start:
+            return agents
+        cond = group.conditions[0]
+        net, prior = agents.net, agents.prior_net
+        if _slots(net) is not None:
+            held = 0 if shrink else _slots(net)
+            net = ran.resize(net, working_slots(_max_count(net), held, start, cond.ran.capacity))
+        prior = ran.resize(prior, working_slots(_max_count(prior), 0, start,
+                                                cond.supervised_ran.capacity))
+        return agents._replace(net=net, prior_net=prior)
+
+    def full_slots(self, group: Group, agents: Agent) -> Agent:
+        """The agents with every RAN back in buffers of its configured capacity (checkpoints)."""
+        if not self.experiment.start_capacity:
+            return agents
+        cond = group.conditions[0]
+        net = agents.net
+        if _slots(net) is not None:
+            net = ran.resize(net, cond.ran.capacity)
+        return agents._replace(net=net, prior_net=ran.resize(agents.prior_net,
+                                                             cond.supervised_ran.capacity))
 
     def restore(self, group: Group, setups: Setup, leaves: list[np.ndarray]) -> Agent:
         """The group's agents from a checkpoint's flattened carry of the real agents' rows.
@@ -311,7 +385,8 @@ class Program:
         n_real = len(group.conditions) * self.experiment.seeds
 
         def real_rows(agents: Agent) -> Callable[[], Agent]:
-            return lambda: jax.tree.map(lambda x: x[:n_real], sharding.gather(agents))
+            return lambda: jax.tree.map(lambda x: x[:n_real],
+                                        sharding.gather(self.full_slots(group, agents)))
 
         stored = saver.restored(index)
         start = None if stored is None else (stored[0], self.restore(group, setups, stored[1]))
@@ -420,7 +495,8 @@ class Program:
         agents = (self.train(group, setups, progress) if saver is None
                   else self._train_saved(index, group, setups, progress, saver))
         outcomes, trajectories = self.evaluate(group, setups, agents)
-        probe = self.probe(group, setups, agents, trajectories)
+        # In full buffers the probe's grids are the numbers of a fixed capacity (``full_slots``).
+        probe = self.probe(group, setups, self.full_slots(group, agents), trajectories)
         n_real = len(group.conditions) * self.experiment.seeds
         log = jax.tree.map(lambda x: x[:n_real], sharding.gather(agents.log))
         return GroupResult(log, outcomes, trajectories, probe)

@@ -284,6 +284,37 @@ def init_fixed(config: RANConfig, centers: jax.Array, widths: jax.Array) -> RANS
                           widths=state.widths.at[:n].set(widths), count=jnp.int32(n))
 
 
+def resize(state: RANState, capacity: int) -> RANState:
+    """The same network in padded buffers of ``capacity`` slots (cut or padded as ``init`` pads).
+
+    Every function here masks the slots at and past ``count`` out of its sums, so a network gives
+    the same numbers at any buffer size that holds its neurons, up to float rounding (XLA may
+    order and fuse a sum differently for another length). ``engine.Program.train`` uses it to
+    grow small buffers (``experiment.start_capacity``). Works on batched states (leading axes
+    before the slot axis); ``config.capacity`` stays the bound on growth.
+
+    Args:
+      state: a network (or a batch of them).
+      capacity: the new number of slots; at least ``count`` of every network.
+    """
+    k = state.weights.shape[-1]
+    if capacity <= k:
+        return state._replace(centers=state.centers[..., :capacity, :],
+                              widths=state.widths[..., :capacity],
+                              weights=state.weights[..., :capacity])
+    extra = capacity - k
+    pad = lambda x, v, tail: jnp.concatenate(  # noqa: E731
+        [x, jnp.full((*x.shape[:-1 - tail], extra, *x.shape[x.ndim - tail:]), v, x.dtype)],
+        axis=-1 - tail)
+    return state._replace(centers=pad(state.centers, 0, 1), widths=pad(state.widths, 1, 0),
+                          weights=pad(state.weights, 0, 0))
+
+
+def slots(state: RANState) -> int:
+    """The number of slots the padded buffers have now (``config.capacity`` or fewer)."""
+    return state.weights.shape[-1]
+
+
 def active_mask(state: RANState) -> jax.Array:
     """[K] bool: which slots hold a neuron."""
     return jnp.arange(state.weights.shape[0]) < state.count

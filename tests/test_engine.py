@@ -225,3 +225,50 @@ def test_controller_gains_reach_the_linear_controller():
         expected = k_alpha * rows[:-1, 3] + 0.35 * rows[:-1, 4]
         np.testing.assert_allclose(rows[1:, 5], expected, rtol=1e-5, atol=1e-5)
     assert not np.array_equal(traj[0, 0, 0], traj[1, 0, 0])
+
+
+def _all_arrays(res: engine.Results) -> dict[str, np.ndarray]:
+    return {**run_arrays(res), **{f"probe_{k}": np.asarray(v) for k, v in res.probe.items()}}
+
+
+def test_growing_slots_match_full_capacity():
+    """Buffers that start at 32 slots and double (a chunk is run again after an overflow) give
+    the run of buffers that hold ran.capacity = 256 from the start, up to rounding: in float64
+    every count, step and outcome is equal and every float close. The centres stay put: the
+    gradient step of eq. (10) amplifies a difference of 1e-18 to 1e-6 within 300 steps here."""
+    sets = ["experiment.train_episodes=4", "ran.capacity=256",
+            "experiment.chunk_steps=300", "experiment.controllers=['linear', 'qran']",
+            "ran.err_threshold=0.003", "ran.d_min=0.005",  # many neurons: they outgrow 32 slots
+            "ran.dtype='float64'", "ran.center_step='none'"]
+    full = engine.run(small_config(*sets), progress=False)
+    program = engine.build(small_config(*sets, "experiment.start_capacity=32"))
+    slots_in, slots_out, chunk = [], [], program.chunk
+
+    def spy(setups, agents):
+        slots_in.append(agents.net.weights.shape[-1])
+        out = chunk(setups, agents)
+        slots_out.append(int(np.max(np.asarray(out.net.count))))
+        return out
+
+    object.__setattr__(program, "chunk", spy)
+    grown = program.run(progress=False)
+    assert slots_in[0] == 32 and slots_in == sorted(slots_in) and slots_in[-1] == 256
+    reruns = [i for i in range(1, len(slots_in)) if slots_out[i - 1] > slots_in[i - 1]]
+    assert reruns and all(slots_in[i] == 2 * slots_in[i - 1] for i in reruns)
+    assert int(grown.train.neurons.max()) > 128
+    a, b = _all_arrays(full), _all_arrays(grown)
+    assert sorted(a) == sorted(b)
+    for name in a:
+        if np.issubdtype(a[name].dtype, np.floating):
+            np.testing.assert_allclose(a[name], b[name], rtol=1e-9, atol=1e-9, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_working_slots():
+    assert engine.working_slots(0, 0, 64, 512) == 64
+    assert engine.working_slots(0, 0, 64, 16) == 16
+    assert engine.working_slots(48, 0, 64, 512) == 64
+    assert engine.working_slots(49, 0, 64, 512) == 128
+    assert engine.working_slots(49, 0, 64, 100) == 100
+    assert engine.working_slots(3, 256, 64, 512) == 256  # never shrinks below the slots held

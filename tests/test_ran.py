@@ -659,3 +659,26 @@ def test_init_fixed_writes_the_given_neurons_and_update_never_inserts():
     assert float(new.bias) == pytest.approx(float(state.eta) * 5.0)
     with pytest.raises(ValueError, match="capacity >= 9"):
         ran.init_fixed(cfg, jnp.zeros((9, 2)), 0.5)
+
+
+def test_resize_keeps_the_network_on_batched_states():
+    """Cut to fewer slots and padded back, a [A]-batched net predicts and updates as before."""
+    cfg = RANConfig(capacity=64, input_dim=3)
+    rng = np.random.default_rng(3)
+    xs = jnp.asarray(rng.uniform(size=(2, 30, 3)), jnp.float32)
+    ys = jnp.asarray(rng.uniform(-1, 1, size=(2, 30)), jnp.float32)
+    nets = jax.vmap(lambda x, y: ran.fit(cfg, x, y)[0])(xs, ys)
+    assert 3 < int(nets.count.max()) <= 32
+    small = ran.resize(nets, 32)
+    assert ran.slots(small) == 32 and small.centers.shape == (2, 32, 3)
+    back = ran.resize(small, 64)
+    for name in ("centers", "widths", "weights"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(nets, name))
+    x = jnp.asarray(rng.uniform(size=3), jnp.float32)
+    np.testing.assert_allclose(jax.vmap(lambda n: ran.predict(cfg, n, x))(small),
+                               jax.vmap(lambda n: ran.predict(cfg, n, x))(nets), rtol=1e-6)
+    after_small = jax.vmap(lambda n: ran.update(cfg, n, x, 0.5)[0])(small)
+    after_full = jax.vmap(lambda n: ran.update(cfg, n, x, 0.5)[0])(nets)
+    np.testing.assert_allclose(ran.resize(after_small, 64).weights, after_full.weights,
+                               rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(after_small.count, after_full.count)
