@@ -55,12 +55,12 @@ class ExperimentConfig:
         Section V-B), "qran" (greedy on the learned Q, eq. 4).
       chunk_steps: agent steps per compiled training chunk (progress is printed between chunks).
       trajectory_seeds: seeds whose evaluation trajectories are saved (all seeds' outcomes are).
-      start_capacity: 0 (the default) trains in buffers of ``ran.capacity`` slots; N > 0 starts
-        the Q-RAN's padded buffers at N slots and doubles them between chunks as the nets grow,
-        up to ``ran.capacity``, so the work per step follows the neurons in use (a speed option,
-        docs/benchmarks.md). The numbers are those of full buffers up to float rounding only:
-        XLA rounds the same sums differently at different buffer sizes, and the slots follow
-        the batch's largest net, so a seed's numbers then depend on its batch at that level.
+      start_capacity: the Q-RAN's padded buffers start training at this many slots and
+        double between chunks as the nets grow, up to ``ran.capacity``, so the work per step
+        follows the neurons in use (docs/benchmarks.md); 0 trains in buffers of ``ran.capacity``
+        from the start. The numbers are those of full buffers up to float rounding: XLA rounds
+        some sums differently at different buffer sizes, as it does at different batch sizes
+        (README, "Reproducibility"), and the slots follow the batch's largest net.
     """
 
     name: str = "experiment"
@@ -71,7 +71,7 @@ class ExperimentConfig:
     controllers: tuple[str, ...] = ("linear", "qran")
     chunk_steps: int = 2000
     trajectory_seeds: int = 4
-    start_capacity: int = 0
+    start_capacity: int = 64
 
     def __post_init__(self) -> None:
         own = "ExperimentConfig"

@@ -130,13 +130,13 @@ def probe_batch(setups: Setup, nets, alpha_deg, beta_deg, mask, n_grid: int):
     return jax.vmap(one)(setups, nets, alpha_deg, beta_deg, mask)
 
 
-def working_slots(count: int, slots: int, start: int, capacity: int) -> int:
-    """Slots for nets of up to ``count`` neurons: ``start`` doubled while 3/4 full, at most
-    ``capacity``, never fewer than ``slots`` (buffers only grow during training)."""
+def working_slots(count: int, start: int, capacity: int) -> int:
+    """Padded slots for nets of up to ``count`` neurons: ``start``, doubled while the nets would
+    fill more than 3/4 of them, at most ``capacity``."""
     n = start
     while n < capacity and 4 * count > 3 * n:
         n *= 2
-    return min(max(n, slots), capacity)
+    return min(n, capacity)
 
 
 def _slots(net) -> int | None:
@@ -298,7 +298,7 @@ class Program:
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
         n_ep = exp.train_episodes
         first, agents = start if start is not None else (0, self.init(group, setups))
-        agents = self._fit_slots(group, agents, shrink=True)
+        agents = self._fit_slots(group, agents)
         for i in range(first, self.max_chunks(group)):
             if n_ep == 0 or np.asarray(agents.episode)[:n_real].min() >= n_ep:
                 break
@@ -311,40 +311,35 @@ class Program:
         return agents
 
     def grow_chunk(self, group: Group, setups: Setup, agents: Agent) -> Agent:
-        """``chunk`` in the agents' working slots, doubled first where a net is 3/4 full.
+        """``chunk`` in working slots for the agents' counts (``working_slots``).
 
         A chunk in which some net would grow past its slots (its ``count`` exceeds them: the
         insertion was dropped) is run again from its start in twice the slots, so no insertion is
-        ever lost and ``ran.capacity`` alone bounds the nets (saturation as in full buffers).
+        ever lost and ``ran.capacity`` alone bounds the nets (saturation as in full buffers). The
+        slots are a function of the carry alone, so a resumed run computes as the first did.
         Without ``experiment.start_capacity`` it is ``chunk``.
         """
         cap = group.conditions[0].ran.capacity
-        if not self.experiment.start_capacity:
-            return self.chunk(setups, agents)
-        while True:
-            agents = self._fit_slots(group, agents)
-            slots = _slots(agents.net)
-            if slots is None or slots >= cap:
-                return self.chunk(setups, agents)
+        agents = self._fit_slots(group, agents)
+        slots = _slots(agents.net)
+        while slots is not None and slots < cap:
             trained = self.chunk(setups, jax.tree.map(jnp.copy, agents))  # keep ours: no donation
             if _max_count(trained.net) <= slots:
                 return trained
-            agents = agents._replace(net=ran.resize(agents.net, min(2 * slots, cap)))
+            slots = min(2 * slots, cap)
+            agents = agents._replace(net=ran.resize(agents.net, slots))
+        return self.chunk(setups, agents)
 
-    def _fit_slots(self, group: Group, agents: Agent, shrink: bool = False) -> Agent:
-        """The agents with the Q-RANs' working slots for their counts and the prior net cut.
-
-        The Q-RANs' buffers only grow unless ``shrink`` (fresh or restored agents).
-        """
+    def _fit_slots(self, group: Group, agents: Agent) -> Agent:
+        """The agents with every RAN in the working slots for its counts (``working_slots``)."""
         start = self.experiment.start_capacity
         if not start:
             return agents
         cond = group.conditions[0]
         net, prior = agents.net, agents.prior_net
         if _slots(net) is not None:
-            held = 0 if shrink else _slots(net)
-            net = ran.resize(net, working_slots(_max_count(net), held, start, cond.ran.capacity))
-        prior = ran.resize(prior, working_slots(_max_count(prior), 0, start,
+            net = ran.resize(net, working_slots(_max_count(net), start, cond.ran.capacity))
+        prior = ran.resize(prior, working_slots(_max_count(prior), start,
                                                 cond.supervised_ran.capacity))
         return agents._replace(net=net, prior_net=prior)
 

@@ -137,6 +137,31 @@ def test_resumed_run_is_bit_identical_and_skips_finished_work(tmp_path, monkeypa
     assert len(calls) == n_total - done_0 - 2  # group 0 and two chunks of group 1 not redone
 
 
+def test_resume_in_growing_slots_is_bit_identical(tmp_path):
+    """Buffers from 2 slots up to capacity 32, a crash mid-growth: the resumed run picks the
+    slots the first run had (they follow the carry alone) and gives its every array."""
+    text = TINY_TOML.replace("capacity = 16", "capacity = 32\nerr_threshold = 0.01").replace(
+        'name = "tiny"', 'name = "tiny"\nstart_capacity = 2')
+    cfg = C.load(tiny(tmp_path, text))
+    reference = arrays_of(engine.run(cfg, progress=False))
+    assert reference["train_neurons"].max() > 4  # the nets outgrew the first buffers
+    ck = tmp_path / "run.ckpt"
+    saver = checkpoint.Saver(ck, cfg.to_dict(), every=1)
+    after_chunk = saver.after_chunk
+
+    def crash_at_chunk_9(index, chunk, agents):
+        after_chunk(index, chunk, agents)
+        if chunk == 9:
+            raise Crash
+
+    saver.after_chunk = crash_at_chunk_9
+    with pytest.raises(Crash):
+        engine.run(cfg, progress=False, saver=saver)
+    resumed = engine.run(cfg, progress=False,
+                         saver=checkpoint.Saver(ck, cfg.to_dict(), every=1, resume=True))
+    assert_same(arrays_of(resumed), reference)
+
+
 # ---------------------------------------------------------------------------------------------
 # The command line
 

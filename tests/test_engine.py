@@ -266,9 +266,8 @@ def test_growing_slots_match_full_capacity():
 
 
 def test_working_slots():
-    assert engine.working_slots(0, 0, 64, 512) == 64
-    assert engine.working_slots(0, 0, 64, 16) == 16
-    assert engine.working_slots(48, 0, 64, 512) == 64
-    assert engine.working_slots(49, 0, 64, 512) == 128
-    assert engine.working_slots(49, 0, 64, 100) == 100
-    assert engine.working_slots(3, 256, 64, 512) == 256  # never shrinks below the slots held
+    assert engine.working_slots(0, 64, 512) == 64
+    assert engine.working_slots(0, 64, 16) == 16
+    assert engine.working_slots(48, 64, 512) == 64
+    assert engine.working_slots(49, 64, 512) == 128
+    assert engine.working_slots(49, 64, 100) == 100
