@@ -211,6 +211,53 @@ def _probe(args: argparse.Namespace) -> int:
     return 0
 
 
+def _render(args: argparse.Namespace) -> int:
+    """Replays one evaluation episode and writes it as an animation (docs/render.md)."""
+    import time
+
+    from qran_jax import render
+
+    if args.every is not None and args.every < 1:
+        raise UsageError(f"--every {args.every}: allowed: 1 or more steps between frames")
+    if not args.fps > 0:
+        raise UsageError(f"--fps {args.fps}: allowed: more than 0 frames per second")
+    try:
+        if args.batch not in render.BATCH_CHOICES:
+            raise render.RenderError(f"--batch {args.batch!r}; allowed: "
+                                     f"{', '.join(render.BATCH_CHOICES)}")
+        source = render.load_source(args.source, list(args.set or []))
+        choice = render.choose(source, args.controller, args.seed, args.pose, args.condition)
+        out = render.check_output(args.out or render.default_output(source, choice))
+    except render.RenderError as err:
+        raise UsageError(str(err)) from None
+    handle = None
+    if args.mujoco:
+        handle, why = render.mujoco_renderer()
+        if handle is None:
+            print(f"qran: note: no MuJoCo panel ({_one_line(why)}); {render.MUJOCO_HINT}; the "
+                  "other panels are written", file=sys.stderr)
+    start = time.perf_counter()
+    result = render.replay_checked(source, choice, args.batch,
+                                   log=lambda line: print(line, file=sys.stderr))
+    episode = result.episode
+    if result.problems:
+        print(f"qran: warning: the replay differs from {source.run_dir} (trained as batch "
+              f"{result.batch!r}): {'; '.join(result.problems)}; the animation shows the replay",
+              file=sys.stderr)
+    elif result.checked:
+        how = " (the run's batch trained again)" if result.batch == "run" else ""
+        print(f"replay matches {source.run_dir}{how}: {result.checked}")
+    try:
+        written = render.write(episode, out, args.every, args.fps,
+                               render.describe(source, choice, episode), handle)
+    finally:
+        render.close_mujoco(handle)
+    print(f"wrote {written.path} ({len(written.frames)} frames of a {episode.steps}-step episode, "
+          f"{written.size / 1e6:.2f} MB, {render.outcome_text(episode)}; "
+          f"{time.perf_counter() - start:.1f} s)")
+    return 0
+
+
 def _versions() -> dict[str, str]:
     import jax
     import mujoco
@@ -268,6 +315,31 @@ def _parser() -> argparse.ArgumentParser:
     probe.add_argument("--force", action="store_true", help="replace an existing output directory")
     probe.set_defaults(func=_probe)
 
+    ren = sub.add_parser("render", help="replay one evaluation episode and write it as an "
+                         "animation: world, camera image, traces (docs/render.md)")
+    ren.add_argument("source", metavar="RUN_DIR|CONFIG",
+                     help="output directory of `qran run` (replayed and checked against its "
+                     "metrics.npz), or a config file (.toml, .json) to run one episode from")
+    ren.add_argument("--controller", metavar="NAME", help="linear, ran or qran, one the run "
+                     "evaluated (default qran if evaluated, else the first)")
+    ren.add_argument("--seed", type=int, default=0, help="seed index (default 0)")
+    ren.add_argument("--pose", type=int, default=0, help="shared evaluation pose (default 0)")
+    ren.add_argument("--condition", type=int, default=0, help="condition index (default 0)")
+    ren.add_argument("--out", help="FILE.gif (animation), FILE.png (a strip of frames) or "
+                     "FILE.mp4 (needs imageio-ffmpeg); default RUN_DIR/figures/render-...gif")
+    ren.add_argument("--every", type=int, metavar="N",
+                     help="steps between frames (default: at most 100 frames)")
+    ren.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
+    ren.add_argument("--batch", default="auto", metavar="auto|seed|run",
+                     help="how qran/ran are trained again: seed (the one agent), run (the run's "
+                     "whole batch: its compiled shapes, so its numbers), auto (default: seed, "
+                     "then run if the replay differs from the run)")
+    ren.add_argument("--mujoco", action="store_true",
+                     help="add MuJoCo's own render of the scene (needs MUJOCO_GL=egl or osmesa)")
+    ren.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                     help="override one value of a CONFIG (repeatable)")
+    ren.set_defaults(func=_render)
+
     rep = sub.add_parser("reproduce", help="run every claim of Section V (configs/paper) and "
                          "write DIR/REPORT.md with figures and verdicts")
     rep.add_argument("--seeds", type=int, help="seeds per condition (default: the configs', 256)")
@@ -277,7 +349,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="simulation profile for every claim (default: the configs', paper)")
     rep.add_argument("--only", metavar="CLAIM[,CLAIM]",
                      help="run only these claims (online-2m, no-bootstrap, layered-4m, "
-                     "action-set, basis); the report still lists every claim")
+                     "action-set, basis) or studies (readings, sensitivity, variants; studies: "
+                     "all three; not run by default, docs/studies.md); the report still lists "
+                     "every claim")
     rep.add_argument("--root-seed", type=int, help="experiment.root_seed for every claim")
     rep.add_argument("--out", required=True, metavar="DIR", help="output directory")
     rep.add_argument("--force", action="store_true",
