@@ -135,8 +135,37 @@ def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward
     return net, linfo
 
 
+class PendingReset(NamedTuple):
+    """An agent step's episode end, whose reset ``advance`` leaves to ``reset_done``."""
+
+    done: jax.Array  # the episode ended at this step (never for a frozen agent)
+    key: jax.Array  # the reset's key (``envs.split_step_key``)
+
+
 def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
-    """One agent step of Q-RAN training (Section III steps 1-11); frozen after the last episode."""
+    """One agent step of Q-RAN training (Section III steps 1-11); frozen after the last episode.
+
+    ``advance`` then ``reset_done``: the engine runs the two apart, so that it resets only the
+    agents whose episode ended (``engine.chunk_batch``); the numbers are the same.
+    """
+    agent, pending = advance(setup, agent, n_episodes)
+    return reset_done(setup, agent, pending)
+
+
+def reset_done(setup: Setup, agent: Agent, pending: PendingReset) -> Agent:
+    """The agent with a fresh episode (``envs.reset_where``) if its last step ended one."""
+    obs, env_state = envs.reset_where(pending.done, pending.key, agent.obs, agent.env_state,
+                                      setup.cond.env)
+    return agent._replace(obs=obs, env_state=env_state)
+
+
+def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, PendingReset]:
+    """Steps 1-11 of Section III for one agent step, the env left where the episode ended.
+
+    Returns:
+      The agent after the step (its ``obs`` and ``env_state`` those the step ended on) and the
+      ``PendingReset`` that ``reset_done`` applies.
+    """
     c = setup.cond
     key = jax.random.fold_in(jax.random.fold_in(setup.key, TRAIN), agent.steps)
     k_act, k_env = jax.random.split(key)
@@ -148,12 +177,10 @@ def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
         k_act, _prior_action(c, agent.prior_net, agent.obs, q), eps, len(c.q.actions)
     )
     v_rot = jnp.asarray(c.q.actions)[a]
-    obs, env_state, reward, term, trunc, info = envs.auto_reset_step(
-        k_env, agent.env_state, v_rot, c.env
-    )
+    k_step, k_reset = envs.split_step_key(k_env)
+    obs, env_state, reward, term, trunc, info = envs.step(k_step, agent.env_state, v_rot, c.env)
     done = term | trunc
-    net, linfo = _learn(c, agent.net, s, a, reward, jnp.where(done, info["final_obs"], obs), term,
-                        trunc)
+    net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc)
     health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
                                      qlearning.return_bounds(c.q, c.env))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
@@ -172,7 +199,7 @@ def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
     # selecting the [n_episodes] buffers too would cost O(n_episodes) per step.
     kept = jax.tree.map(lambda n, o: jnp.where(active, n, o), new._replace(log=None),
                         agent._replace(log=None))
-    return kept._replace(log=new.log)
+    return kept._replace(log=new.log), PendingReset(done & active, k_reset)
 
 
 def collect_demo(setup: Setup) -> tuple[jax.Array, jax.Array]:

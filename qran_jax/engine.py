@@ -34,12 +34,14 @@ from qran_jax.agent import (
     Condition,
     EpisodeLog,
     Outcome,
+    PendingReset,
     Setup,
+    advance,
     condition_of,
     evaluate,
     init_agent,
     needs_supervised,
-    train_chunk,
+    reset_done,
 )
 from qran_jax.config import Config, ConfigError, ExperimentConfig, conditions
 
@@ -79,10 +81,50 @@ def init_batch(setups: Setup, n_episodes: int, needs_sup: bool) -> Agent:
     return jax.vmap(lambda s: init_agent(with_keys(s), n_episodes, needs_sup))(setups)
 
 
+def reset_slots(batch: int) -> int:
+    """Agents reset per step at most without the full-batch fallback (``reset_batch``): an
+    episode lasts hundreds of steps, so a step ends about batch / 450 of them."""
+    return min(batch, max(8, batch // 32))
+
+
+def reset_batch(setups: Setup, agents: Agent, pending: PendingReset) -> Agent:
+    """``agent.reset_done`` for every agent, computing the resets of the ended episodes only.
+
+    Up to ``reset_slots`` agents are gathered, reset and scattered back; a step that ends more
+    episodes resets the whole batch (``lax.cond``). The reset of a camera or MJX env costs about
+    a step (it renders the first image, or builds the MJX data), so this halves the env's work.
+    """
+    n, slots = pending.done.shape[0], reset_slots(pending.done.shape[0])
+    every = lambda a: jax.vmap(reset_done)(setups, a, pending)  # noqa: E731
+    if slots >= n:
+        return every(agents)
+
+    def some(a: Agent) -> Agent:
+        idx = jnp.nonzero(pending.done, size=slots, fill_value=n)[0]  # n: no agent (dropped)
+        take = lambda x: x.at[idx].get(mode="clip")  # noqa: E731
+        rows = jax.vmap(reset_done)(jax.tree.map(take, setups), jax.tree.map(take, a),
+                                    jax.tree.map(take, pending))
+        put = lambda x, r: x.at[idx].set(r, mode="drop")  # noqa: E731
+        return a._replace(obs=put(a.obs, rows.obs),
+                          env_state=jax.tree.map(put, a.env_state, rows.env_state))
+
+    return jax.lax.cond(jnp.sum(pending.done) <= slots, some, every, agents)
+
+
 @functools.partial(jax.jit, static_argnames=("n_steps", "n_episodes"), donate_argnames="agents")
 def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> Agent:
-    """``train_chunk`` of ``n_steps`` for every agent; ``agents`` is donated."""
-    return jax.vmap(lambda s, a: train_chunk(with_keys(s), a, n_steps, n_episodes))(setups, agents)
+    """``n_steps`` of ``agent.train_step`` for every agent; ``agents`` is donated.
+
+    The step is ``agent.advance`` over the batch, then ``reset_batch``: the same numbers as
+    ``train_chunk`` per agent, with resets only where an episode ended.
+    """
+    keyed = with_keys(setups)
+
+    def body(a: Agent, _) -> tuple[Agent, None]:
+        a, pending = jax.vmap(lambda s, x: advance(s, x, n_episodes))(keyed, a)
+        return reset_batch(keyed, a, pending), None
+
+    return jax.lax.scan(body, agents, None, length=n_steps)[0]
 
 
 @functools.partial(jax.jit, static_argnames=("n_poses", "which", "record"))

@@ -167,10 +167,13 @@ def test_four_devices_equal_one_device():
     np.testing.assert_array_equal(np.asarray(single.eval["qran"].steps), sharded["eval_steps"])
 
 
-# A small run pinned before the engine was split into agent.py / engine.py (tests/data/pinned_run.npz,
-# written by the code of commit 0f3a59e on this CPU backend): refactors and performance work must
-# leave every array unchanged. Camera sensing and the supervised controller are on, so the image
-# pipeline, the demonstration and the fit are pinned too.
+# A small run pinned on this CPU backend: refactors and performance work must leave every array
+# unchanged. Camera sensing and the supervised controller are on, so the image pipeline, the
+# demonstration and the fit are pinned too. tests/data/pinned_run_float64.npz holds the run in
+# float64, written by commit e585607 (whose float32 arrays were those of 0f3a59e, before the
+# engine split); tests/data/pinned_run.npz holds the float32 run, written again when the reset
+# left the agent step (reset_batch): XLA then fused the step differently and rounded a few float32
+# sums otherwise, while the float64 arrays stayed bit-identical to e585607's.
 PINNED = [
     "experiment.seeds=3", "experiment.train_episodes=3", "experiment.eval_poses=2",
     "experiment.chunk_steps=400", "experiment.trajectory_seeds=1",
@@ -189,9 +192,12 @@ def run_arrays(res: engine.Results) -> dict[str, np.ndarray]:
     return arrays
 
 
-def test_pinned_run_is_bit_identical():
-    pinned = np.load(ROOT / "tests" / "data" / "pinned_run.npz")
-    got = run_arrays(engine.run(C.load(ROOT / "configs" / "quickstart.toml", PINNED),
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_pinned_run_is_bit_identical(dtype):
+    name = "pinned_run.npz" if dtype == "float32" else "pinned_run_float64.npz"
+    pinned = np.load(ROOT / "tests" / "data" / name)
+    sets = PINNED + [f"ran.dtype='{dtype}'", f"supervised_ran.dtype='{dtype}'"]
+    got = run_arrays(engine.run(C.load(ROOT / "configs" / "quickstart.toml", sets),
                                 progress=False))
     assert sorted(got) == sorted(pinned.files)
     assert pinned["train_steps"].min() > 50  # real episodes, not one-step failures
@@ -271,3 +277,22 @@ def test_working_slots():
     assert engine.working_slots(48, 64, 512) == 64
     assert engine.working_slots(49, 64, 512) == 128
     assert engine.working_slots(49, 64, 100) == 100
+
+
+@pytest.mark.parametrize("sensing", ["ideal", "camera"])
+def test_reset_of_ended_episodes_only_is_exact(sensing, monkeypatch):
+    """Resets gathered for at most 1 agent a step (and for all when more end) give the arrays
+    of resets computed for every agent at every step."""
+    sets = [f"env.sensing='{sensing}'", "experiment.train_episodes=3", "env.t_max=330",
+            "env.start_distance_m=0.8"]
+    monkeypatch.setattr(engine, "reset_slots", lambda batch: batch)
+    jax.clear_caches()
+    every = _all_arrays(engine.run(small_config(*sets, seeds=16), progress=False))
+    monkeypatch.setattr(engine, "reset_slots", lambda batch: 1)
+    jax.clear_caches()
+    some = _all_arrays(engine.run(small_config(*sets, seeds=16), progress=False))
+    ends = np.cumsum(every["train_steps"][0], axis=1)  # [seeds, episodes] steps of each end
+    _, per_step = np.unique(ends, return_counts=True)
+    assert (per_step == 1).any() and (per_step > 1).any()  # both paths of reset_batch ran
+    for name in every:
+        np.testing.assert_array_equal(every[name], some[name], err_msg=name)

@@ -14,7 +14,9 @@ from qran_jax.envs.core import (
     polar_state,
     reset,
     reset_to,
+    reset_where,
     sample_start_pose,
+    split_step_key,
     start_pose,
     step,
 )
@@ -23,5 +25,6 @@ from qran_jax.envs.params import DYNAMICS, SENSINGS, EnvParams
 __all__ = [
     "DYNAMICS", "FAIL_ALPHA", "FAIL_BETA", "FAIL_COLLISION", "FAIL_LOST", "FAIL_NONE", "SENSINGS",
     "EnvParams", "EnvState", "auto_reset_step", "dynamics_module", "grasp_errors",
-    "learner_input", "polar_state", "reset", "reset_to", "sample_start_pose", "start_pose", "step",
+    "learner_input", "polar_state", "reset", "reset_to", "reset_where", "sample_start_pose",
+    "split_step_key", "start_pose", "step",
 ]

@@ -278,15 +278,26 @@ def auto_reset_step(
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict]:
     """``step``, then a fresh ``reset`` wherever the episode ended.
 
-    The new start pose is sampled from a key split off ``key`` (never a cached start state), and
-    the stepped and fresh states are selected leaf by leaf with ``jnp.where``, so it batches.
-    ``info["final_obs"]`` is the observation the episode ended on (equal to ``obs`` while it
-    goes on); reward, terminated and truncated are those of the step.
+    The new start pose is sampled from a key split off ``key`` (``reset_key``; never a cached
+    start state), and the stepped and fresh states are selected leaf by leaf with ``jnp.where``,
+    so it batches. ``info["final_obs"]`` is the observation the episode ended on (equal to
+    ``obs`` while it goes on); reward, terminated and truncated are those of the step.
     """
+    k_step, k_reset = split_step_key(key)
+    final, stepped, reward, terminated, truncated, info = step(k_step, state, v_rot_deg_s, params)
+    obs, new_state = reset_where(terminated | truncated, k_reset, final, stepped, params)
+    return obs, new_state, reward, terminated, truncated, dict(info, final_obs=final)
+
+
+def split_step_key(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(step key, reset key) of an ``auto_reset_step`` key: the image noise and the next start."""
     k_step, k_reset = jax.random.split(key)
-    obs, stepped, reward, terminated, truncated, info = step(k_step, state, v_rot_deg_s, params)
-    obs0, fresh = reset(k_reset, params)
-    done = terminated | truncated
-    new_state = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
-    info = dict(info, final_obs=obs)
-    return jnp.where(done, obs0, obs), new_state, reward, terminated, truncated, info
+    return k_step, k_reset
+
+
+def reset_where(done: jax.Array, key: jax.Array, obs: jax.Array, state: EnvState,
+                params: EnvParams) -> tuple[jax.Array, EnvState]:
+    """(obs, state) of a fresh ``reset(key)`` if ``done``, else the ones given."""
+    obs0, fresh = reset(key, params)
+    return (jnp.where(done, obs0, obs),
+            jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, state))
