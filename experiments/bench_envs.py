@@ -162,15 +162,24 @@ class MujocoC:
         return np.stack([d.cam_xpos[self.cam_id] for d in self.datas])
 
 
+StartDraws = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
 class NumpyDocking:
     """The docking task with ideal sensing and auto-reset over a batch, in NumPy.
 
     ``dynamics``: "kinematic" (``KinematicNp``) or "mjx" (``MujocoC``, the same scene as MJX).
+    ``start_draws``: where the start poses' random numbers come from, given the rows to reset:
+    (distance jitter m, position angle deg, heading offset deg), [n] each. By default one
+    Generator seeded with ``seed`` draws them for all rows at once; a per-robot source lets a
+    batch replay the starts of independent batch-1 runs.
     """
 
-    def __init__(self, params, batch: int, seed: int, dynamics: str = "kinematic"):
+    def __init__(self, params, batch: int, seed: int, dynamics: str = "kinematic",
+                 start_draws: StartDraws | None = None):
         self.c = constants(params)
         self.rng = np.random.default_rng(seed)
+        self.start_draws = start_draws or self._draw_starts
         self.dyn = (KinematicNp if dynamics == "kinematic" else MujocoC)(self.c, batch)
         self.t = np.zeros(batch, np.int64)
         self.obs, self.target = np.zeros((batch, 3)), np.zeros((batch, 2))
@@ -178,11 +187,11 @@ class NumpyDocking:
 
     def reset_rows(self, rows: np.ndarray) -> None:
         """Fresh start poses for ``rows`` (drawn from the configured ranges), head on the can."""
-        dist, jit, phi_r, off_r = self.c.start
         n = len(rows)
-        d = dist + self.rng.uniform(-jit, jit, n)
-        phi = np.deg2rad(self.rng.uniform(*phi_r, n))
-        theta = -phi + np.deg2rad(self.rng.uniform(*off_r, n))
+        jitter, phi_deg, offset_deg = self.start_draws(rows)
+        d = self.c.start[0] + jitter
+        phi = np.deg2rad(phi_deg)
+        theta = -phi + np.deg2rad(offset_deg)
         x, y = -self.c.reach - d * np.cos(phi), d * np.sin(phi)
         cam = np.stack([x + self.c.cam_forward * np.cos(theta),
                         y + self.c.cam_forward * np.sin(theta), np.full(n, self.c.cam_height)], 1)
@@ -190,6 +199,16 @@ class NumpyDocking:
         self.dyn.reset(rows, np.concatenate([np.stack([x, y, theta], 1), head], axis=1))
         obs, target, _ = self._sense(self.dyn.pose()[rows], self.dyn.cam_pos()[rows])
         self.obs[rows], self.target[rows], self.t[rows] = obs, target, 0
+
+    def _draw_starts(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The default ``start_draws``: ``self.rng`` for all rows at once (uniform ranges)."""
+        _, jit, phi_r, off_r = self.c.start
+        n = len(rows)
+        # Drawn in this order (jitter, angle, offset), each for all rows: the order of the draws
+        # is what fixes the start poses of a seed.
+        jitter = self.rng.uniform(-jit, jit, n)
+        phi_deg = self.rng.uniform(*phi_r, n)
+        return jitter, phi_deg, self.rng.uniform(*off_r, n)
 
     def _sense(self, q: np.ndarray, cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ideal sensing from poses q [n, 5] and camera positions [n, 3].
