@@ -560,6 +560,62 @@ def sweep_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, Any
     return fig
 
 
+def study_figure(panels: Sequence[Mapping[str, Any]], linear: Mapping[str, Any] | None = None,
+                 title: str = "Study", level: float = 0.95) -> Figure:
+    """Greedy Q-RAN's success rate against each factor of a study, with 95% intervals.
+
+    Args:
+      panels: ``report.factor_panels``: per panel ``title``, ``x`` (numbers, or cell names if
+        not ``numeric``), ``rate``, ``lo``, ``hi`` and ``default`` (the faithful point's index,
+        drawn hollow, or None).
+      linear: the linear controller's ``rate`` and ``ci`` (a band on every panel), or None.
+      level: the success level of "What it takes" (a dotted line).
+    """
+    panels = list(panels)
+    n = max(len(panels), 1)
+    numeric = all(p.get("numeric") for p in panels)
+    cols = min(n, 3) if numeric else 1
+    rows = -(-n // cols)
+    width = 4.2 * cols if numeric else max(7.0, 0.75 * max((len(p["x"]) for p in panels),
+                                                            default=1) + 2)
+    fig = Figure(figsize=(width, 3.6 * rows + (1.2 if not numeric else 0)), layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False)
+    colour = CONTROLLER_STYLE["qran"][0]
+    for ax, p in zip(axes.ravel(), panels, strict=False):
+        x = (np.asarray(p["x"], float) if p.get("numeric")
+             else np.arange(len(p["x"]), dtype=float))
+        y, lo, hi = (np.asarray(p[k], float) for k in ("rate", "lo", "hi"))
+        ax.errorbar(x, y, yerr=[np.clip(y - lo, 0, None), np.clip(hi - y, 0, None)],
+                    marker="o", capsize=4, color=colour, label="Q-RAN (greedy)",
+                    linestyle="-" if p.get("numeric") else "none")
+        d = p.get("default")
+        if d is not None:
+            ax.plot([x[d]], [y[d]], marker="o", markersize=11, markerfacecolor="none",
+                    markeredgecolor="black", linestyle="none", label="faithful default")
+        if linear is not None:
+            lc, ls = CONTROLLER_STYLE["linear"]
+            ax.axhspan(linear["ci"][0], linear["ci"][1], color=lc, alpha=0.15)
+            ax.axhline(linear["rate"], color=lc, linestyle=ls, label=CONTROLLER_NAME["linear"])
+        ax.axhline(level, color="grey", linestyle=":", label=f"{level:.2f} (what it takes)")
+        if p.get("numeric"):
+            xs = x[np.isfinite(x)]
+            if xs.size and xs.min() > 0 and xs.max() / xs.min() >= 20:
+                ax.set_xscale("log")
+            ax.set_xlabel(calibration.axis_label(str(p["title"])))
+        else:
+            ax.set_xticks(x, [str(v) for v in p["x"]], rotation=35, ha="right")
+            ax.set_title(str(p["title"]), fontsize="medium")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("success rate")
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    if panels:
+        axes.ravel()[0].legend(fontsize="small")
+    fig.suptitle(title)
+    return fig
+
+
 def load_arrays(run_dir: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """metrics.npz's arrays and config.json's dict of a run directory.
 

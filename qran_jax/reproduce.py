@@ -9,6 +9,12 @@ each group's training phase), and written by ``results.write_run`` into
 line per experiment gives its time and an overall ETA. Then ``report.analyze`` tests each claim
 and ``report.render`` writes ``DIR/REPORT.md``, ``DIR/report.json`` and ``DIR/figures/*.png``.
 
+The studies beyond Section V (``report.STUDIES``: ``configs/studies/<study>.toml``, a base
+config plus a ``[study]`` table of parts; docs/studies.md) run only when ``--only`` names them
+(``--only studies``: all): each part into ``DIR/runs/<study>-<part>``, with the study, the part
+and the reference of its departures in config.json's ``reproduce`` entry. The report then has a
+section per study found under ``DIR/runs`` and "What it takes" (``report.analyze_what_it_takes``).
+
 JAX's persistent compilation cache is on by default (``jax_compilation_cache_dir``, in
 ``$QRAN_COMPILE_CACHE`` or ``$XDG_CACHE_HOME/qran_jax/jax-cache``, else
 ``~/.cache/qran_jax/jax-cache``), so a second reproduction (or ``qran run`` after it, in the same
@@ -22,6 +28,7 @@ import argparse
 import dataclasses
 import json
 import os
+import re
 import sys
 import time
 from collections.abc import Sequence
@@ -31,6 +38,10 @@ from typing import Any
 from qran_jax import report
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
+STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
+STUDIES_ALIAS = "studies"  # --only studies: every study of report.STUDY_IDS
+PART_NAME = re.compile(r"^[a-z0-9][a-z0-9-]*$")
+PART_KEYS = ("name", "about", "set", "sweep")
 DYNAMICS = ("kinematic", "mjx", "both")
 MJX_COST = 3.0  # relative cost of an MJX step against a kinematic one (ETA only)
 EVAL_COST = 0.5  # relative cost of an evaluation step against a training step (ETA only)
@@ -58,6 +69,19 @@ def enable_compile_cache(path: str | os.PathLike) -> Path:
     return path
 
 
+def _selection(only: str | None) -> list[str]:
+    """The names ``--only`` lists, each checked against the claims and the studies."""
+    names = [n.strip() for n in only.split(",")]
+    allowed = (*report.CLAIM_IDS, *report.STUDY_IDS, STUDIES_ALIAS)
+    bad = [n for n in names if n not in allowed]
+    if bad:
+        shown = ", ".join(map(repr, bad))
+        raise ReproduceError(f"--only {only!r}: unknown claim {shown}; allowed: "
+                             f"{', '.join(report.CLAIM_IDS)}; studies: "
+                             f"{', '.join(report.STUDY_IDS)} or {STUDIES_ALIAS} (all of them)")
+    return names
+
+
 def parse_claims(only: str | None) -> list[str]:
     """The claims ``--only`` selects (all by default), in ``report.CLAIMS`` order.
 
@@ -66,13 +90,21 @@ def parse_claims(only: str | None) -> list[str]:
     """
     if only is None:
         return list(report.CLAIM_IDS)
-    names = [n.strip() for n in only.split(",")]
-    bad = [n for n in names if n not in report.CLAIM_IDS]
-    if bad:
-        shown = ", ".join(map(repr, bad))
-        raise ReproduceError(f"--only {only!r}: unknown claim {shown}; allowed: "
-                             f"{', '.join(report.CLAIM_IDS)}")
+    names = _selection(only)
     return [c for c in report.CLAIM_IDS if c in names]
+
+
+def parse_studies(only: str | None) -> list[str]:
+    """The studies ``--only`` selects (none by default; ``studies`` is all of them), in
+    ``report.STUDY_IDS`` order.
+
+    Raises:
+      ReproduceError: an unknown or empty name.
+    """
+    if only is None:
+        return []
+    names = _selection(only)
+    return [s for s in report.STUDY_IDS if s in names or STUDIES_ALIAS in names]
 
 
 def check_profile(profile: str | None) -> None:
@@ -102,6 +134,7 @@ class Experiment:
     name: str
     config: Any  # config.Config
     overrides: list[str]
+    study: dict[str, Any] | None = None  # a study part: study, part, index, about, reference
 
     @property
     def cost(self) -> float:
@@ -140,6 +173,126 @@ def plan(claims: Sequence[str], dynamics: str, profile: str | None, seeds: int |
             path = Path(config_dir) / f"{claim}.toml"
             out.append(Experiment(claim, dyn, run_name(claim, dyn, both),
                                   cfg_mod.load(path, overrides), overrides))
+    return out
+
+
+def study_file(study: str, config_dir: Path = CONFIG_DIR) -> Path:
+    """A study's file: ``<study>.toml`` in ``config_dir`` if there, else in ``STUDY_DIR``."""
+    own = Path(config_dir) / f"{study}.toml"
+    return own if own.is_file() else STUDY_DIR / f"{study}.toml"
+
+
+def read_study(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A study file: (the base config's raw TOML, the ``[study]`` table), checked.
+
+    The ``[study]`` table has ``title`` and ``parts``, each with ``name`` (lowercase, digits,
+    dashes; unique), ``about``, ``set`` ("section.key" = value) and ``sweep`` ("section.field" =
+    [values]).
+
+    Raises:
+      ConfigError: the file or its ``[study]`` table is malformed.
+    """
+    from qran_jax import config as cfg_mod
+
+    raw = dict(cfg_mod.read(path))
+    study = raw.pop("study", None)
+    where = f"{path.name}: [study]"
+    if not isinstance(study, dict) or not isinstance(study.get("parts"), list) \
+            or not study["parts"]:
+        raise cfg_mod.ConfigError(f"{where} must be a table with a non-empty list of parts")
+    seen = set()
+    for part in study["parts"]:
+        if not isinstance(part, dict):
+            raise cfg_mod.ConfigError(f"{where} parts: each part must be a table")
+        name = part.get("name")
+        if not isinstance(name, str) or not PART_NAME.match(name) or name in seen:
+            raise cfg_mod.ConfigError(f"{where} part name {name!r}: expected a unique name of "
+                                      "lowercase letters, digits and dashes")
+        seen.add(name)
+        extra = [k for k in part if k not in PART_KEYS]
+        if extra:
+            raise cfg_mod.ConfigError(f"{where} part {name!r}: unknown key {extra[0]!r}; "
+                                      f"allowed: {', '.join(PART_KEYS)}")
+        for key in ("set", "sweep"):
+            if not isinstance(part.get(key, {}), dict):
+                raise cfg_mod.ConfigError(f"{where} part {name!r}: {key} must be a table")
+        for key in part.get("set", {}):
+            section, _, field = key.partition(".")
+            if section == "sweep" or not field:
+                raise cfg_mod.ConfigError(f"{where} part {name!r}: set key {key!r}: expected "
+                                          "section.key (sweeps go in the part's sweep table)")
+    return raw, study
+
+
+def part_raw(base: dict[str, Any], study: str, part: dict[str, Any]) -> dict[str, Any]:
+    """A part's raw config: the study's base with the part's ``set`` and ``sweep`` applied."""
+    import copy
+
+    raw = copy.deepcopy(base)
+    for key, value in part.get("set", {}).items():
+        section, _, field = key.partition(".")
+        table = raw.setdefault(section, {})
+        if isinstance(table, dict):  # else config.from_dict names the bad section
+            table[field] = value
+    if part.get("sweep"):
+        raw["sweep"] = {**(raw.get("sweep") or {}), **part["sweep"]}
+    raw.setdefault("experiment", {})["name"] = f"{study}-{part['name']}"
+    return raw
+
+
+REFERENCE_SECTIONS = ("env", "ran", "qlearning", "controller", "supervised", "supervised_ran")
+
+
+def reference_of(config_dict: dict[str, Any]) -> dict[str, Any]:
+    """What a study cell's departures are counted against (``report.departures``): the sections
+    that define the learner and the task, and the training length."""
+    ref = {name: config_dict[name] for name in REFERENCE_SECTIONS}
+    ref["experiment"] = {k: config_dict["experiment"][k] for k in report.REFERENCE_EXPERIMENT}
+    return ref
+
+
+def plan_studies(studies: Sequence[str], dynamics: str, profile: str | None, seeds: int | None,
+                 root_seed: int | None, extra: Sequence[str] = (),
+                 config_dir: Path = CONFIG_DIR) -> list[Experiment]:
+    """Every part of every study (``configs/studies/<study>.toml``), loaded and validated.
+
+    Each part is the study's base config with the part's ``set`` and ``sweep`` applied, then the
+    command's overrides (as for the claims). The reference of its departures is the base with
+    the command's overrides (the faithful cell).
+
+    Raises:
+      ConfigError: a study file, a part or an override is invalid.
+    """
+    from qran_jax import config as cfg_mod
+
+    both = dynamics == "both"
+    out = []
+    for study in studies:
+        base, table = read_study(study_file(study, config_dir))
+        for dyn in dynamics_list(dynamics):
+            overrides = [f"env.dynamics={dyn}"]
+            if profile is not None:
+                overrides.append(f"env.profile={profile}")
+            if seeds is not None:
+                overrides.append(f"experiment.seeds={seeds}")
+            if root_seed is not None:
+                overrides.append(f"experiment.root_seed={root_seed}")
+            overrides += list(extra)
+            ref_raw = {k: v for k, v in base.items() if k != "sweep"}
+            reference = reference_of(cfg_mod.from_dict(
+                cfg_mod.apply_overrides(ref_raw, overrides)).to_dict())
+            for i, part in enumerate(table["parts"]):
+                raw = part_raw(base, study, part)
+                try:
+                    cfg = cfg_mod.from_dict(cfg_mod.apply_overrides(raw, overrides))
+                except cfg_mod.ConfigError as err:
+                    raise cfg_mod.ConfigError(f"{study}.toml part {part['name']!r}: {err}") \
+                        from None
+                name = run_name(f"{study}-{part['name']}", dyn, both)
+                out.append(Experiment(study, dyn, name, cfg, overrides, study={
+                    "study": study, "part": part["name"], "part_index": i,
+                    "about": part.get("about", ""), "title": table.get("title", study),
+                    "reference": reference}))
     return out
 
 
@@ -232,7 +385,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
             "root_seed": exp.config.experiment.root_seed,
             "eval_poses": exp.config.experiment.eval_poses, "overrides": exp.overrides,
             "device_kind": device["device_kind"], "xla_flags": device["xla_flags"],
-            **timing,
+            **timing, **(exp.study or {}),
         }
         if jax.process_index() == 0:  # every host computed the gathered results; one writes
             summary = results_mod.write_run(runs_dir / exp.name, cfg, res, force=True,
@@ -314,10 +467,57 @@ def make_figures(claim: str, run: report.RunData, runs: dict[str, report.RunData
     return paths
 
 
+def _run_meta(run: report.RunData, claim: str, dyn: str) -> dict[str, Any]:
+    m = run.meta
+    return {
+        "run": run.name, "claim": claim, "dynamics": m.get("dynamics", dyn),
+        "profile": m.get("profile", (run.config.get("env") or {}).get("profile")),
+        "config_hash": m.get("config_hash") or report.config_hash(
+            {k: v for k, v in run.config.items() if k not in ("versions", "reproduce")}),
+        "seeds": run.seeds, "root_seed": int(run.experiment.get("root_seed", 0)),
+        "eval_poses": run.experiment.get("eval_poses"), "wall_s": m.get("wall_s"),
+        "device_kind": m.get("device_kind", "?"),
+        "groups": m.get("groups", []),
+    }
+
+
+def study_runs(runs_dir: Path) -> dict[tuple[str, str], list[report.RunData]]:
+    """The study runs under ``runs_dir`` (config.json's ``reproduce.study``), by (study,
+    dynamics), each list in part order."""
+    found: dict[tuple[str, str], list[tuple[int, report.RunData]]] = {}
+    if not runs_dir.is_dir():
+        return {}
+    for path in sorted(runs_dir.iterdir()):
+        if not (path / "metrics.npz").is_file() or not (path / "config.json").is_file():
+            continue
+        meta = json.loads((path / "config.json").read_text()).get("reproduce") or {}
+        if meta.get("study") not in report.STUDY_IDS:
+            continue
+        run = report.load_run(path)
+        key = (meta["study"], meta.get("dynamics", "kinematic"))
+        found.setdefault(key, []).append((int(meta.get("part_index", 0)), run))
+    return {k: [r for _, r in sorted(v, key=lambda p: p[0])] for k, v in found.items()}
+
+
+def study_figure(res: report.StudyResult, fig_dir: Path) -> str:
+    """Draws a study's figure (success against each factor); returns its path as REPORT.md
+    links it."""
+    from qran_jax import plots
+
+    linear = res.linear["rate"] if res.linear else None
+    suffix = f"-{res.dynamics}" if res.dynamics else ""
+    fig = plots.study_figure(report.factor_panels(res), linear,
+                             f"{res.spec.id}: greedy Q-RAN success ({res.seeds} seeds x "
+                             f"{res.poses} poses per cell, 95% intervals)")
+    path = plots.save(fig, fig_dir / f"study-{res.spec.id}{suffix}.png")
+    return f"{fig_dir.name}/{path.name}"
+
+
 def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance: dict[str, Any],
                  command: str) -> tuple[Path, int]:
     """Analyses every claim from the run directories under ``out/runs`` and writes REPORT.md,
-    report.json and the figures. Returns (REPORT.md's path, the number of figures)."""
+    report.json and the figures; then every study run found there and "What it takes".
+    Returns (REPORT.md's path, the number of figures)."""
     runs_dir, fig_dir = out / "runs", out / "figures"
     both = dynamics == "both"
     results, metas, n_fig = [], [], 0
@@ -332,23 +532,31 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
             if run is not None:
                 res.figures = make_figures(claim, run, runs, fig_dir)
                 n_fig += len(res.figures)
-                m = run.meta
-                metas.append({
-                    "run": run.name, "claim": claim, "dynamics": m.get("dynamics", dyn),
-                    "profile": m.get("profile", (run.config.get("env") or {}).get("profile")),
-                    "config_hash": m.get("config_hash") or report.config_hash(
-                        {k: v for k, v in run.config.items() if k not in ("versions",
-                                                                            "reproduce")}),
-                    "seeds": run.seeds, "root_seed": int(run.experiment.get("root_seed", 0)),
-                    "eval_poses": run.experiment.get("eval_poses"), "wall_s": m.get("wall_s"),
-                    "device_kind": m.get("device_kind", "?"),
-                    "groups": m.get("groups", []),
-                })
+                metas.append(_run_meta(run, claim, dyn))
             results.append(res)
-    text = report.render(results, provenance, metas, command)
+    found = study_runs(runs_dir)
+    studies, takes = [], []
+    for dyn in dynamics_list(dynamics):
+        of_dyn = []
+        for study in report.STUDY_IDS:
+            runs_of = found.get((study, dyn))
+            if not runs_of:
+                continue
+            res = report.analyze_study(study, runs_of, dyn if both else "")
+            if res.cells:
+                res.figures = [study_figure(res, fig_dir)]
+                n_fig += 1
+            metas += [_run_meta(r, study, dyn) for r in runs_of]
+            of_dyn.append(res)
+        if of_dyn:
+            takes.append(report.analyze_what_it_takes(of_dyn, dyn if both else ""))
+        studies += of_dyn
+    text = report.render(results, provenance, metas, command, studies, takes)
     _write_atomic(out / "REPORT.md", text)
     _write_atomic(out / "report.json", json.dumps(
         {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
+         "studies": [s.to_dict() for s in studies],
+         "what_it_takes": [t.to_dict() for t in takes],
          "rule": report.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
     return out / "REPORT.md", n_fig
 
@@ -385,6 +593,7 @@ def main(args: argparse.Namespace) -> int:
     """
     start = time.perf_counter()
     claims = parse_claims(args.only)
+    studies = parse_studies(args.only)
     check_profile(args.profile)
     if args.seeds is not None and args.seeds < 1:
         raise ReproduceError(f"--seeds {args.seeds}: must be at least 1")
@@ -392,6 +601,8 @@ def main(args: argparse.Namespace) -> int:
     config_dir = Path(args.config_dir) if args.config_dir else CONFIG_DIR
     experiments = plan(claims, args.dynamics, args.profile, args.seeds, args.root_seed,
                        args.set or [], config_dir)
+    experiments += plan_studies(studies, args.dynamics, args.profile, args.seeds,
+                                args.root_seed, args.set or [], config_dir)
     if args.report_only:
         if not (out / "runs").is_dir():
             raise ReproduceError(f"--report-only: {out / 'runs'} not found")
@@ -416,9 +627,9 @@ def main(args: argparse.Namespace) -> int:
         "versions": report.package_versions(), "device": report.device_info(),
         "wall_s": time.perf_counter() - start, "compile_cache": str(cache) if cache else None,
         "profile": args.profile or "paper (configs/paper)", "dynamics": args.dynamics,
-        "claims": claims,
+        "claims": claims, "studies": studies,
     }
-    path, n_fig = write_report(out, claims, args.dynamics, provenance, command_line(args))
+    path, n_fig = write_report(out, [*claims, *studies], args.dynamics, provenance, command_line(args))
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
           f"({_fmt_s(time.perf_counter() - start)})")
     if diverged:
