@@ -129,14 +129,18 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 rows.append(measure(dynamics, sensing, n, cap, start, a.episodes, a.chunk_steps))
                 print(table(rows[-1:]).splitlines()[-1], flush=True)
+                write_json(a.out, dict(device=device_info(), argv=sys.argv[1:], rows=rows))
     print(table(rows))
-    out = dict(device=device_info(), argv=sys.argv[1:], rows=rows)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = a.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    tmp.replace(a.out)  # atomic: no half-written JSON
     print(f"wrote {a.out}")
     return 0
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Writes ``data`` atomically (after every row: a run cut short keeps the rows it made)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
 
 
 if __name__ == "__main__":
