@@ -91,8 +91,8 @@ def reset_batch(setups: Setup, agents: Agent, pending: PendingReset) -> Agent:
     """``agent.reset_done`` for every agent, computing the resets of the ended episodes only.
 
     Up to ``reset_slots`` agents are gathered, reset and scattered back; a step that ends more
-    episodes resets the whole batch (``lax.cond``). The reset of a camera or MJX env costs about
-    a step (it renders the first image, or builds the MJX data), so this halves the env's work.
+    episodes resets the whole batch (``lax.cond``). A reset costs about a step of the env (it
+    renders the first image, or builds the MJX data), and about one agent in 450 needs one.
     """
     n, slots = pending.done.shape[0], reset_slots(pending.done.shape[0])
     every = lambda a: jax.vmap(reset_done)(setups, a, pending)  # noqa: E731
@@ -115,8 +115,9 @@ def reset_batch(setups: Setup, agents: Agent, pending: PendingReset) -> Agent:
 def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> Agent:
     """``n_steps`` of ``agent.train_step`` for every agent; ``agents`` is donated.
 
-    The step is ``agent.advance`` over the batch, then ``reset_batch``: the same numbers as
-    ``train_chunk`` per agent, with resets only where an episode ended.
+    The step is ``agent.advance`` over the batch, then ``reset_batch``: ``train_chunk`` per
+    agent (up to XLA's rounding: it fuses the two programs differently), with resets only where
+    an episode ended.
     """
     keyed = with_keys(setups)
 
@@ -189,6 +190,17 @@ def _slots(net) -> int | None:
 def _max_count(net: ran.RANState) -> int:
     """The largest neuron count over every agent (and per-action net) of a batch."""
     return int(np.max(np.asarray(net.count)))
+
+
+def _with_slots(group: Group, agents: Agent, slots_for: Callable[[ran.RANState, int], int]
+                ) -> Agent:
+    """The agents with the Q-RANs and the supervised net resized to ``slots_for(net, capacity)``."""
+    cond = group.conditions[0]
+    net = agents.net
+    if _slots(net) is not None:
+        net = ran.resize(net, slots_for(net, cond.ran.capacity))
+    prior = ran.resize(agents.prior_net, slots_for(agents.prior_net, cond.supervised_ran.capacity))
+    return agents._replace(net=net, prior_net=prior)
 
 
 class Progress:
@@ -377,24 +389,14 @@ class Program:
         start = self.experiment.start_capacity
         if not start:
             return agents
-        cond = group.conditions[0]
-        net, prior = agents.net, agents.prior_net
-        if _slots(net) is not None:
-            net = ran.resize(net, working_slots(_max_count(net), start, cond.ran.capacity))
-        prior = ran.resize(prior, working_slots(_max_count(prior), start,
-                                                cond.supervised_ran.capacity))
-        return agents._replace(net=net, prior_net=prior)
+        return _with_slots(group, agents,
+                           lambda net, cap: working_slots(_max_count(net), start, cap))
 
     def full_slots(self, group: Group, agents: Agent) -> Agent:
         """The agents with every RAN back in buffers of its configured capacity (checkpoints)."""
         if not self.experiment.start_capacity:
             return agents
-        cond = group.conditions[0]
-        net = agents.net
-        if _slots(net) is not None:
-            net = ran.resize(net, cond.ran.capacity)
-        return agents._replace(net=net, prior_net=ran.resize(agents.prior_net,
-                                                             cond.supervised_ran.capacity))
+        return _with_slots(group, agents, lambda net, cap: cap)
 
     def restore(self, group: Group, setups: Setup, leaves: list[np.ndarray]) -> Agent:
         """The group's agents from a checkpoint's flattened carry of the real agents' rows.

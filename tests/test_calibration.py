@@ -163,6 +163,7 @@ def calibrate(*args: str) -> subprocess.CompletedProcess:
                           timeout=600, cwd=ROOT)
 
 
+@pytest.mark.slow  # ~25 s: the script end to end; its pieces have unit tests above
 def test_end_to_end_smoke_run_and_rerender(tmp_path):
     out = tmp_path / "cal"
     proc = calibrate(str(SMOKE), "--seeds", "1", "--poses", "2", "--set", "env.t_max=150",

@@ -192,7 +192,7 @@ def run_arrays(res: engine.Results) -> dict[str, np.ndarray]:
     return arrays
 
 
-@pytest.mark.parametrize("dtype", ["float32", "float64"])
+@pytest.mark.parametrize("dtype", ["float32", pytest.param("float64", marks=pytest.mark.slow)])
 def test_pinned_run_is_bit_identical(dtype):
     name = "pinned_run.npz" if dtype == "float32" else "pinned_run_float64.npz"
     pinned = np.load(ROOT / "tests" / "data" / name)
@@ -237,6 +237,7 @@ def _all_arrays(res: engine.Results) -> dict[str, np.ndarray]:
     return {**run_arrays(res), **{f"probe_{k}": np.asarray(v) for k, v in res.probe.items()}}
 
 
+@pytest.mark.slow  # ~55 s; test_checkpoint's growing-slots resume covers the mechanism in the suite
 def test_growing_slots_match_full_capacity():
     """Buffers that start at 32 slots and double (a chunk is run again after an overflow) give
     the run of buffers that hold ran.capacity = 256 from the start, up to rounding: in float64
@@ -279,6 +280,7 @@ def test_working_slots():
     assert engine.working_slots(49, 64, 100) == 100
 
 
+@pytest.mark.slow  # 45-75 s each; the unit suite's pinned run takes the every-agent path
 @pytest.mark.parametrize("sensing", ["ideal", "camera"])
 def test_reset_of_ended_episodes_only_is_exact(sensing, monkeypatch):
     """Resets gathered for at most 1 agent a step (and for all when more end) give the arrays
