@@ -2,13 +2,14 @@
 
 An *agent* is one (condition, seed) pair. ``init_agent`` builds it (optionally recording the linear
 controller and fitting the supervised RAN controller of Section V-B), ``train_step`` is one agent
-step of Q-RAN training (Section III steps 1-11, auto-reset as in Section IV-C), ``train_chunk``
-scans it, and ``evaluate`` runs one greedy episode of a named controller from a start pose shared
-by every seed. Nothing here batches, shards or prints: ``engine`` does that.
+step of Q-RAN training (Section III steps 1-11, auto-reset as in Section IV-C: ``advance`` then
+``reset_done``, which the engine runs apart), and ``evaluate`` runs one greedy episode of a named
+controller from a start pose shared by every seed. Nothing here batches, shards or prints:
+``engine`` does that.
 
 Random streams are derived with ``fold_in`` from the seed's key, a stream tag and the step count,
-so an agent's numbers depend neither on the batch it runs in, nor on the chunk size, nor on the
-device count.
+so an agent's random draws depend neither on the batch it runs in, nor on the chunk size, nor on
+the device count (its floats do, up to rounding: README, "Reproducibility").
 """
 
 from __future__ import annotations
@@ -248,14 +249,6 @@ def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
         ep_return=jnp.zeros((), jnp.result_type(float)), ep_steps=jnp.zeros((), jnp.int32),
         diverged=jnp.zeros((), bool), log=log, health=qlearning.init_health(),
     )
-
-
-def train_chunk(setup: Setup, agent: Agent, n_steps: int, n_episodes: int) -> Agent:
-    """``n_steps`` training steps of one agent as one ``lax.scan``."""
-    def body(a, _):
-        return train_step(setup, a, n_episodes), None
-
-    return jax.lax.scan(body, agent, None, length=n_steps)[0]
 
 
 class Outcome(NamedTuple):

@@ -115,9 +115,9 @@ def reset_batch(setups: Setup, agents: Agent, pending: PendingReset) -> Agent:
 def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> Agent:
     """``n_steps`` of ``agent.train_step`` for every agent; ``agents`` is donated.
 
-    The step is ``agent.advance`` over the batch, then ``reset_batch``: ``train_chunk`` per
-    agent (up to XLA's rounding: it fuses the two programs differently), with resets only where
-    an episode ended.
+    The step is ``agent.advance`` over the batch, then ``reset_batch``: ``agent.train_step``
+    scanned per agent (up to XLA's rounding: it fuses the two programs differently), with resets
+    only where an episode ended.
     """
     keyed = with_keys(setups)
 
