@@ -1532,11 +1532,11 @@ def study_table(res: StudyResult) -> str:
              "|---|---|---|---|---|---|"]
     if res.linear is not None:
         r, s = res.linear["rate"], res.linear["steps"]
-        lines.append("| " + " | ".join(_cell(x) for x in (
+        lines.append(_row(
             "linear controller (eq. 15)", f"- (`runs/{res.linear_run}`)",
             f"{fmt(r['rate'])} {fmt_ci(r['ci'])} ({r['k']}/{r['n']})",
             f"{fmt(s['mean'], '.1f')} {fmt_ci(s['ci'], '.1f')}" if s["n"] else "-", "-",
-            "-")) + " |")
+            "-"))
     for c in res.cells:
         h = c.health
         flags = ", ".join(f"{HEALTH_FLAG_WORDS[k]} {fmt(v, '.2f')}" for k, v in h.items()
@@ -1544,11 +1544,11 @@ def study_table(res: StudyResult) -> str:
         health = f"{fmt(h['any'], '.2f')}" + (f" ({flags})" if flags else "") if h else "-"
         neurons = (f"{fmt(c.neurons.get('mean'), '.1f')} {fmt_ci(c.neurons['ci'], '.1f')}"
                    if c.neurons else "-")
-        lines.append("| " + " | ".join(_cell(x) for x in (
+        lines.append(_row(
             c.name, f"{len(c.departures)}: {departures_text(c.departures)}",
             f"{fmt(c.rate['rate'])} {fmt_ci(c.rate['ci'])} ({c.rate['k']}/{c.rate['n']})",
             f"{fmt(c.steps['mean'], '.1f')} {fmt_ci(c.steps['ci'], '.1f')}" if c.steps["n"]
-            else "-", neurons, health)) + " |")
+            else "-", neurons, health))
     return "\n".join(lines)
 
 
@@ -1556,11 +1556,11 @@ def takes_table(cells: Sequence[StudyCell]) -> str:
     lines = ["| cell (study) | departures | kinds | Q-RAN success | 95% CI | steps |",
              "|---|---|---|---|---|---|"]
     for c in cells:
-        lines.append("| " + " | ".join(_cell(x) for x in (
+        lines.append(_row(
             f"{c.name} ({c.study})", f"{c.n_departures}: {departures_text(c.departures)}",
             ", ".join(sorted({departure_kind(k) for k in c.departures})) or "-",
             f"{fmt(c.rate['rate'])} ({c.rate['k']}/{c.rate['n']})", fmt_ci(c.rate["ci"]),
-            fmt(c.steps["mean"], ".1f"))) + " |")
+            fmt(c.steps["mean"], ".1f")))
     return "\n".join(lines)
 
 
@@ -1678,11 +1678,16 @@ def _cell(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _row(*cells: Any) -> str:
+    """One Markdown table row of ``cells`` (``_cell`` each)."""
+    return "| " + " | ".join(_cell(x) for x in cells) + " |"
+
+
 def claim_table(res: ClaimResult) -> str:
     lines = ["| | claim | paper | ours (95% interval) | test | verdict |", "|---|---|---|---|---|---|"]
     for r in res.rows:
-        lines.append("| " + " | ".join(_cell(x) for x in (
-            "*" if r.primary else "", r.what, r.paper, r.ours, r.test, r.verdict)) + " |")
+        lines.append(_row(
+            "*" if r.primary else "", r.what, r.paper, r.ours, r.test, r.verdict))
     return "\n".join(lines)
 
 
@@ -1690,9 +1695,9 @@ def summary_table(results: Sequence[ClaimResult]) -> str:
     lines = ["| claim | section | dynamics | paper | ours | verdict |",
              "|---|---|---|---|---|---|"]
     for r in results:
-        lines.append("| " + " | ".join(_cell(x) for x in (
+        lines.append(_row(
             f"{r.claim.id}: {r.claim.title}", r.claim.section, r.dynamics or "-",
-            r.paper or "-", r.ours or "-", f"**{r.verdict}**")) + " |")
+            r.paper or "-", r.ours or "-", f"**{r.verdict}**"))
     return "\n".join(lines)
 
 

@@ -148,6 +148,19 @@ class Experiment:
                 * (MJX_COST if env.dynamics == "mjx" else 1.0))
 
 
+def command_overrides(dynamics: str, profile: str | None, seeds: int | None,
+                      root_seed: int | None, extra: Sequence[str]) -> list[str]:
+    """The ``--set`` overrides that the command's options put on every config it runs."""
+    overrides = [f"env.dynamics={dynamics}"]
+    if profile is not None:
+        overrides.append(f"env.profile={profile}")
+    if seeds is not None:
+        overrides.append(f"experiment.seeds={seeds}")
+    if root_seed is not None:
+        overrides.append(f"experiment.root_seed={root_seed}")
+    return overrides + list(extra)
+
+
 def plan(claims: Sequence[str], dynamics: str, profile: str | None, seeds: int | None,
          root_seed: int | None, extra: Sequence[str] = (), config_dir: Path = CONFIG_DIR
          ) -> list[Experiment]:
@@ -162,14 +175,7 @@ def plan(claims: Sequence[str], dynamics: str, profile: str | None, seeds: int |
     out = []
     for claim in claims:
         for dyn in dynamics_list(dynamics):
-            overrides = [f"env.dynamics={dyn}"]
-            if profile is not None:
-                overrides.append(f"env.profile={profile}")
-            if seeds is not None:
-                overrides.append(f"experiment.seeds={seeds}")
-            if root_seed is not None:
-                overrides.append(f"experiment.root_seed={root_seed}")
-            overrides += list(extra)
+            overrides = command_overrides(dyn, profile, seeds, root_seed, extra)
             path = Path(config_dir) / f"{claim}.toml"
             out.append(Experiment(claim, dyn, run_name(claim, dyn, both),
                                   cfg_mod.load(path, overrides), overrides))
@@ -270,14 +276,7 @@ def plan_studies(studies: Sequence[str], dynamics: str, profile: str | None, see
     for study in studies:
         base, table = read_study(study_file(study, config_dir))
         for dyn in dynamics_list(dynamics):
-            overrides = [f"env.dynamics={dyn}"]
-            if profile is not None:
-                overrides.append(f"env.profile={profile}")
-            if seeds is not None:
-                overrides.append(f"experiment.seeds={seeds}")
-            if root_seed is not None:
-                overrides.append(f"experiment.root_seed={root_seed}")
-            overrides += list(extra)
+            overrides = command_overrides(dyn, profile, seeds, root_seed, extra)
             ref_raw = {k: v for k, v in base.items() if k != "sweep"}
             reference = reference_of(cfg_mod.from_dict(
                 cfg_mod.apply_overrides(ref_raw, overrides)).to_dict())
