@@ -14,6 +14,7 @@ the device count (its floats do, up to rounding: README, "Reproducibility").
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -268,39 +269,46 @@ def controller_v_rot(setup: Setup, net, prior_net, obs: jax.Array, which: str) -
     return prior_v_rot(c, prior_net, obs, which)
 
 
-def evaluate(setup: Setup, net, prior_net, pose_id: jax.Array, which: str, t_max: int,
-             record: bool):
-    """One greedy evaluation episode of controller ``which`` from shared start pose ``pose_id``.
+class EvalCarry(NamedTuple):
+    """One evaluation episode in progress."""
+
+    obs: jax.Array
+    state: Any
+    done: jax.Array
+    out: Outcome
+    noise_key: jax.Array
+
+
+def eval_start(setup: Setup, pose_id: jax.Array) -> EvalCarry:
+    """The start of a greedy evaluation episode from shared start pose ``pose_id``: the pose
+    depends on the root key alone (every seed sees the same poses), the noise on the seed's."""
+    pose_key = jax.random.fold_in(jax.random.fold_in(setup.root, POSES), pose_id)
+    obs, state = envs.reset(pose_key, setup.cond.env)
+    zero = jnp.zeros((), jnp.int32)
+    return EvalCarry(obs, state, jnp.zeros((), bool), Outcome(jnp.zeros((), bool), zero, zero),
+                     jax.random.fold_in(jax.random.fold_in(setup.key, EVAL), pose_id))
+
+
+def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
+              names: tuple[str, ...], index: jax.Array) -> tuple[EvalCarry, jax.Array]:
+    """Step ``t`` of an evaluation episode under controller ``names[index]``.
+
+    ``index`` is traced, so one compiled program evaluates every controller; an episode that
+    has ended keeps its state.
 
     Returns:
-      ``Outcome`` and, if ``record``, the trajectory [t_max, len(TRAJ_FIELDS)] with a [t_max]
-      mask of the steps before the episode ended (else None).
+      (carry, row): the trajectory row ``TRAJ_FIELDS`` (mm, mm, deg, deg, deg, deg/s) after
+      the step.
     """
-    env = setup.cond.env
-    pose_key = jax.random.fold_in(jax.random.fold_in(setup.root, POSES), pose_id)
-    noise_key = jax.random.fold_in(jax.random.fold_in(setup.key, EVAL), pose_id)
-    obs, state = envs.reset(pose_key, env)
-
-    def body(carry, t):
-        obs, state, done, out = carry
-        v = controller_v_rot(setup, net, prior_net, obs, which)
-        obs2, state2, _, term, trunc, info = envs.step(jax.random.fold_in(noise_key, t), state, v,
-                                                       env)
-        row = jnp.stack([info["x"] * 1e3, info["y"] * 1e3, info["theta"], obs2[1],
-                         obs2[2], v]) if record else None
-        live = ~done
-        out = Outcome(out.success | (live & info["goal"]), out.steps + live.astype(jnp.int32),
-                      jnp.where(live & (term | trunc), info["failure_reason"], out.failure))
-        keep = lambda new, old: jnp.where(live, new, old)  # noqa: E731
-        carry = (keep(obs2, obs), jax.tree.map(keep, state2, state), done | term | trunc, out)
-        return carry, ((row, live) if record else None)
-
-    init = (obs, state, jnp.zeros((), bool),
-            Outcome(jnp.zeros((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)))
-    if record:
-        (_, _, _, out), traj = jax.lax.scan(body, init, jnp.arange(t_max))
-        return out, traj
-    # Outcomes only: stop when the episode ends (while it runs, its step count is the time t).
-    _, _, _, out = jax.lax.while_loop(lambda c: ~c[2] & (c[3].steps < t_max),
-                                      lambda c: body(c, c[3].steps)[0], init)
-    return out, None
+    obs, state, done, out, noise_key = carry
+    v = jax.lax.switch(index, [functools.partial(controller_v_rot, which=n) for n in names],
+                       setup, net, prior_net, obs)
+    obs2, state2, _, term, trunc, info = envs.step(jax.random.fold_in(noise_key, t), state, v,
+                                                   setup.cond.env)
+    row = jnp.stack([info["x"] * 1e3, info["y"] * 1e3, info["theta"], obs2[1], obs2[2], v])
+    live = ~done
+    out = Outcome(out.success | (live & info["goal"]), out.steps + live.astype(jnp.int32),
+                  jnp.where(live & (term | trunc), info["failure_reason"], out.failure))
+    keep = lambda new, old: jnp.where(live, new, old)  # noqa: E731
+    return EvalCarry(keep(obs2, obs), jax.tree.map(keep, state2, state), done | term | trunc,
+                     out, noise_key), row

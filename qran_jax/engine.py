@@ -38,7 +38,8 @@ from qran_jax.agent import (
     Setup,
     advance,
     condition_of,
-    evaluate,
+    eval_start,
+    eval_step,
     init_agent,
     needs_supervised,
     reset_done,
@@ -128,15 +129,39 @@ def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> 
     return jax.lax.scan(body, agents, None, length=n_steps)[0]
 
 
-@functools.partial(jax.jit, static_argnames=("n_poses", "which", "record"))
-def eval_batch(setups: Setup, nets, priors, n_poses: int, which: str, record: bool):
-    """Evaluation of every agent (rows) from every shared pose (columns)."""
-    def one(s, net, prior):
-        s = with_keys(s)
-        return jax.vmap(lambda p: evaluate(s, net, prior, p, which, s.cond.env.t_max, record))(
-            jnp.arange(n_poses))
+@functools.partial(jax.jit, static_argnames=("n_poses", "names"))
+def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n_poses: int,
+               names: tuple[str, ...]):
+    """Greedy evaluation of controller ``names[index]`` for every agent from every shared pose.
 
-    return jax.vmap(one)(setups, nets, priors)
+    One program for all controllers (``index`` is traced) and for outcomes and trajectories:
+    the steps run for all episodes at once until every one has ended (or ``t_max``), and the
+    rows of agents ``rows`` are kept at each step.
+
+    Returns:
+      (``Outcome`` of [agents, P], trajectories [k, P, t_max, F] (``TRAJ_FIELDS``) and their
+      [k, P, t_max] mask of the steps before each episode ended), k = ``len(rows)``.
+    """
+    keyed = jax.vmap(with_keys)(setups)
+    t_max = setups.cond.env.t_max
+    start = jax.vmap(lambda s: jax.vmap(lambda p: eval_start(s, p))(jnp.arange(n_poses)))(keyed)
+    step = jax.vmap(jax.vmap(lambda s, n, pr, c, t: eval_step(s, n, pr, c, t, names, index),
+                             in_axes=(None, None, None, 0, None)),
+                    in_axes=(0, 0, 0, 0, None))
+    k = rows.shape[0]
+    traj = jnp.zeros((t_max, k, n_poses, len(TRAJ_FIELDS)), jnp.result_type(float))
+    mask = jnp.zeros((t_max, k, n_poses), bool)
+
+    def body(loop):
+        t, carry, traj, mask = loop
+        live = ~carry.done[rows]
+        carry, row = step(keyed, nets, priors, carry, t)
+        return (t + 1, carry, traj.at[t].set(row[rows]), mask.at[t].set(live))
+
+    _, carry, traj, mask = jax.lax.while_loop(
+        lambda loop: (loop[0] < t_max) & jnp.any(~loop[1].done), body,
+        (jnp.zeros((), jnp.int32), start, traj, mask))
+    return carry.out, (jnp.moveaxis(traj, 0, 2), jnp.moveaxis(mask, 0, 2))
 
 
 @jax.jit
@@ -450,24 +475,27 @@ class Program:
           controller -> ([rows, P, t_max, F], [rows, P, t_max]) for the trajectory rows.
         """
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
-        k = min(exp.trajectory_seeds, exp.seeds)
-        # The trajectory seeds' rows, gathered once for all controllers.
-        picked = self._trajectory_rows(group, (setups, agents.net, agents.prior_net)) if k else None
+        rows = jnp.asarray(self._trajectory_row_ids(group))
+        names = tuple(exp.controllers)
         outcomes, trajectories = {}, {}
-        for which in exp.controllers:
-            out, _ = eval_batch(setups, agents.net, agents.prior_net, exp.eval_poses, which, False)
+        for index, which in enumerate(names):
+            out, (traj, mask) = eval_batch(setups, agents.net, agents.prior_net,
+                                           jnp.int32(index), rows, exp.eval_poses, names)
             outcomes[which] = jax.tree.map(lambda x: x[:n_real], sharding.gather(out))
-            if k:
-                _, (traj, mask) = eval_batch(*picked, exp.eval_poses, which, True)
+            if len(rows):
                 trajectories[which] = (np.asarray(traj), np.asarray(mask))
         return outcomes, trajectories
 
-    def _trajectory_rows(self, group: Group, tree):
-        """The rows of the first ``trajectory_seeds`` seeds of each condition, as device arrays."""
+    def _trajectory_row_ids(self, group: Group) -> np.ndarray:
+        """The rows of the first ``trajectory_seeds`` seeds of each condition."""
         exp = self.experiment
         k = min(exp.trajectory_seeds, exp.seeds)
-        rows = np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k)
-                               for c in range(len(group.conditions))])
+        return np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k)
+                               for c in range(len(group.conditions))]).astype(np.int32)
+
+    def _trajectory_rows(self, group: Group, tree):
+        """``tree``'s rows of the trajectory seeds (``_trajectory_row_ids``), as device arrays."""
+        rows = self._trajectory_row_ids(group)
         return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[rows]), sharding.gather(tree))
 
     def probe(self, group: Group, setups: Setup, agents: Agent,

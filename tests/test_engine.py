@@ -173,7 +173,9 @@ def test_four_devices_equal_one_device():
 # float64, written by commit e585607 (whose float32 arrays were those of 0f3a59e, before the
 # engine split); tests/data/pinned_run.npz holds the float32 run, written again when the reset
 # left the agent step (reset_batch): XLA then fused the step differently and rounded a few float32
-# sums otherwise, while the float64 arrays stayed bit-identical to e585607's.
+# sums otherwise, while the float64 arrays stayed bit-identical to e585607's. Trajectories are
+# compared where their masks say the episode ran: one evaluation program for every controller
+# (eval_batch) leaves the steps after an episode's end empty.
 PINNED = [
     "experiment.seeds=3", "experiment.train_episodes=3", "experiment.eval_poses=2",
     "experiment.chunk_steps=400", "experiment.trajectory_seeds=1",
@@ -202,7 +204,12 @@ def test_pinned_run_is_bit_identical(dtype):
     assert sorted(got) == sorted(pinned.files)
     assert pinned["train_steps"].min() > 50  # real episodes, not one-step failures
     for name in pinned.files:
-        np.testing.assert_array_equal(got[name], pinned[name], err_msg=name)
+        a, b = got[name], pinned[name]
+        if name.startswith("traj_") and not name.endswith("_mask"):
+            # Rows after an episode's end are not part of the result (their masks are pinned).
+            keep = pinned[f"{name}_mask"][..., None]
+            a, b = np.where(keep, a, 0), np.where(keep, b, 0)
+        np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def test_program_groups_by_compile_structure():
