@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from qran_jax import __version__
+from qran_jax import __version__, compile_cache
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -59,6 +59,7 @@ def _run(args: argparse.Namespace) -> int:
     from qran_jax import engine, results, sharding
 
     sharding.maybe_initialize_distributed()
+    compile_cache.from_args(args)
 
     overrides = list(args.set or [])
     if args.seeds is not None:
@@ -288,6 +289,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--resume", metavar="DIR",
                      help="continue the interrupted run of checkpoint DIR (OUT.ckpt, or OUT); "
                      "the same CONFIG and --set options; output OUT unless --out")
+    compile_cache.add_arguments(run)
     run.set_defaults(func=_run)
 
     plot = sub.add_parser("plot", help="draw a figure of a finished run (RUN_DIR of `qran run`)")
@@ -358,11 +360,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="rerun into an existing DIR (replacing the selected claims' runs)")
     rep.add_argument("--report-only", action="store_true",
                      help="only redraw REPORT.md and the figures from DIR/runs")
-    rep.add_argument("--compile-cache", metavar="CACHE",
-                     help="JAX persistent compilation cache directory (default "
-                     "$QRAN_COMPILE_CACHE or ~/.cache/qran_jax/jax-cache)")
-    rep.add_argument("--no-compile-cache", action="store_true",
-                     help="do not use the persistent compilation cache")
+    compile_cache.add_arguments(rep)
     rep.add_argument("--verbose", action="store_true", help="also a line per training chunk")
     # Test hooks, not part of the interface: overrides applied to every claim's config, and
     # another directory of claim configs.

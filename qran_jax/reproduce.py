@@ -35,7 +35,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from qran_jax import report
+from qran_jax import compile_cache, report
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
@@ -49,24 +49,6 @@ EVAL_COST = 0.5  # relative cost of an evaluation step against a training step (
 
 class ReproduceError(ValueError):
     """Bad input to ``qran reproduce``: one line, exit status 2."""
-
-
-def default_cache_dir() -> Path:
-    """Where the persistent compilation cache lives unless ``--compile-cache`` says."""
-    if os.environ.get("QRAN_COMPILE_CACHE"):
-        return Path(os.environ["QRAN_COMPILE_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "qran_jax" / "jax-cache"
-
-
-def enable_compile_cache(path: str | os.PathLike) -> Path:
-    """Turns on JAX's persistent compilation cache in ``path`` (created if needed)."""
-    import jax
-
-    path = Path(path).expanduser()
-    path.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    return path
 
 
 def _selection(only: str | None) -> list[str]:
@@ -607,9 +589,7 @@ def main(args: argparse.Namespace) -> int:
             raise ReproduceError(f"--report-only: {out / 'runs'} not found")
     elif out.exists() and not args.force:
         raise FileExistsError(f"output directory {out} exists; pass --force to rerun into it")
-    cache = None
-    if not args.no_compile_cache and not args.report_only:
-        cache = enable_compile_cache(args.compile_cache or default_cache_dir())
+    cache = None if args.report_only else compile_cache.from_args(args)
     import jax
 
     profile_label = args.profile or "as in configs/paper (paper)"

@@ -71,20 +71,6 @@ def test_plan_names_overrides_and_dynamics():
     assert reproduce.parse_claims("basis, online-2m") == ["online-2m", "basis"]
 
 
-def test_compile_cache_is_configured(tmp_path, monkeypatch):
-    import jax
-
-    calls = []
-    monkeypatch.setattr(jax.config, "update", lambda k, v: calls.append((k, v)))
-    path = reproduce.enable_compile_cache(tmp_path / "cc")
-    assert calls == [("jax_compilation_cache_dir", str(tmp_path / "cc"))] and path.is_dir()
-    monkeypatch.setenv("QRAN_COMPILE_CACHE", str(tmp_path / "env"))
-    assert reproduce.default_cache_dir() == tmp_path / "env"
-    monkeypatch.delenv("QRAN_COMPILE_CACHE")
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert reproduce.default_cache_dir() == tmp_path / "xdg" / "qran_jax" / "jax-cache"
-
-
 @pytest.mark.parametrize("args, message", [
     (["--only", "online-2m,nope"], "unknown claim 'nope'; allowed: online-2m, no-bootstrap"),
     (["--profile", "nope"], "--profile 'nope' is not a simulation profile; allowed: plain"),
