@@ -21,8 +21,11 @@ compiler and the buffers together), with its growth from before ``make_setups``.
 ``memory_source`` says which.
 
 Beside it: ``experiments/baseline_numpy.py``, the same learner in sequential NumPy (MuJoCo C
-for mjx dynamics), batch 1, ideal sensing. Speedup = best engine agent-steps/s over the
-baseline's of the same dynamics (camera rows compare with the ideal-sensing baseline).
+for mjx dynamics), batch 1, ideal sensing, and the vectorized NumPy learner (all agents as
+arrays, ``baseline_numpy.run_vectorized``) at the kinematic ideal batches, with as many steps per
+agent as the engine runs. Speedups = best engine agent-steps/s over the sequential baseline's of
+the same dynamics (camera rows compare with the ideal-sensing baseline) and over the vectorized
+learner's at the same batch (kinematic ideal rows).
 
 Usage:
   python experiments/bench_engine.py --quick
@@ -129,32 +132,54 @@ def run_child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+def _host_row(impl: str, dynamics: str, batch: int, steps: int, seconds: float, neurons: float,
+              episodes: float) -> dict:
+    """A NumPy learner's row in the engine rows' format (one timed run, no compile)."""
+    rate = batch * steps / seconds
+    return dict(impl=impl, dynamics=dynamics, sensing="ideal", batch=batch, chunk_steps=steps,
+                timed_chunks=1, best_s=seconds, median_s=seconds, agent_steps_per_s_best=rate,
+                agent_steps_per_s_median=rate, compile_s=None, peak_mem_bytes=None,
+                mean_neurons=float(neurons), mean_episodes_done=float(episodes),
+                steps_per_agent=steps)
+
+
 def baseline_row(dynamics: str, steps: int, seed: int = 0) -> dict:
     """The sequential NumPy learner (``baseline_numpy.train``), batch 1, ideal sensing."""
     import baseline_numpy
 
     s = baseline_numpy.train(steps, seed, dynamics)
-    return dict(impl="numpy-seq", dynamics=dynamics, sensing="ideal", batch=1, chunk_steps=steps,
-                timed_chunks=1, best_s=s.seconds, median_s=s.seconds,
-                agent_steps_per_s_best=steps / s.seconds,
-                agent_steps_per_s_median=steps / s.seconds, compile_s=None,
-                peak_mem_bytes=None, mean_neurons=float(s.neurons),
-                mean_episodes_done=float(s.episodes), steps_per_agent=steps)
+    return _host_row("numpy-seq", dynamics, 1, steps, s.seconds, s.neurons, s.episodes)
+
+
+def vectorized_row(batch: int, steps: int, seed: int = 0) -> dict:
+    """The vectorized NumPy learner (``baseline_numpy.run_vectorized``: all agents as arrays,
+    sums over the batch's largest net only), kinematic, ideal sensing."""
+    import baseline_numpy
+
+    r = baseline_numpy.run_vectorized(batch, steps, seed)
+    return _host_row("numpy-vec", "kinematic", batch, steps, r["seconds"], r["mean_neurons"],
+                     r["episodes"] / batch)
 
 
 def table(rows: list[dict]) -> str:
-    """Markdown table; speedup is over the NumPy baseline of the same dynamics."""
-    base = {r["dynamics"]: r["agent_steps_per_s_best"] for r in rows if r["impl"] == "numpy-seq"}
-    lines = ["| impl | dynamics | sensing | batch | agent-steps/s (best) | (median) | speedup vs "
-             "numpy-seq | compile s | peak mem | neurons (mean) |", "|" + "---|" * 10]
+    """Markdown table; speedups are over the sequential NumPy learner of the same dynamics and
+    over the vectorized one at the same batch (kinematic, ideal sensing)."""
+    seq = {r["dynamics"]: r["agent_steps_per_s_best"] for r in rows if r["impl"] == "numpy-seq"}
+    vec = {r["batch"]: r["agent_steps_per_s_best"] for r in rows if r["impl"] == "numpy-vec"}
+    ratio = lambda r, b: None if b is None else r["agent_steps_per_s_best"] / b  # noqa: E731
+    shown = lambda x: "-" if x is None else f"{x:,.1f}x"  # noqa: E731
+    lines = ["| impl | dynamics | sensing | batch | agent-steps/s (best) | (median) | vs "
+             "numpy-seq | vs numpy-vec | compile s | peak mem | neurons (mean) |",
+             "|" + "---|" * 11]
     for r in rows:
-        b = base.get(r["dynamics"])
-        r["speedup_vs_numpy_seq"] = r["agent_steps_per_s_best"] / b if b else None
-        sp = "-" if b is None else f"{r['speedup_vs_numpy_seq']:,.1f}x"
+        r["speedup_vs_numpy_seq"] = ratio(r, seq.get(r["dynamics"]))
+        same = r["impl"] == "engine" and (r["dynamics"], r["sensing"]) == ("kinematic", "ideal")
+        r["speedup_vs_numpy_vec"] = ratio(r, vec.get(r["batch"])) if same else None
         comp = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
         lines.append(
             f"| {r['impl']} | {r['dynamics']} | {r['sensing']} | {r['batch']} "
-            f"| {r['agent_steps_per_s_best']:,.0f} | {r['agent_steps_per_s_median']:,.0f} | {sp} "
+            f"| {r['agent_steps_per_s_best']:,.0f} | {r['agent_steps_per_s_median']:,.0f} "
+            f"| {shown(r['speedup_vs_numpy_seq'])} | {shown(r['speedup_vs_numpy_vec'])} "
             f"| {comp} | {fmt_bytes(r['peak_mem_bytes'])} | {r['mean_neurons']:.1f} |")
     return "\n".join(lines)
 
@@ -175,6 +200,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    "quick 2)")
     p.add_argument("--baseline-steps", type=int, default=None, help="NumPy agent steps (default: "
                    "the engine's steps per agent, (chunks + 1) * chunk_steps)")
+    p.add_argument("--vectorized-batches", default=None,
+                   help="batches of the vectorized NumPy learner (default: the kinematic ideal "
+                   "engine batches from 2 to 4096; 'none': no such rows)")
     p.add_argument("--configs", default="kinematic:ideal,kinematic:camera,mjx:ideal",
                    help="comma list of dynamics:sensing")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -202,6 +230,19 @@ def plan(a: argparse.Namespace) -> list[tuple[str, str, int, int]]:
     return out
 
 
+def vectorized_plan(a: argparse.Namespace, configs: list[tuple[str, str, int, int]],
+                    chunks: int) -> list[tuple[int, int]]:
+    """(batch, steps per agent) of the vectorized NumPy rows: as many steps per agent as the
+    engine's kinematic ideal rows run, so that both grow their nets as far."""
+    ideal = [(b, s) for d, sen, b, s in configs if (d, sen) == ("kinematic", "ideal")]
+    steps = (chunks + 1) * max((s for _, s in ideal), default=a.chunk_steps or 1000)
+    if a.vectorized_batches == "none":
+        return []
+    if a.vectorized_batches:
+        return [(int(b), steps) for b in a.vectorized_batches.split(",")]
+    return [(b, steps) for b, _ in ideal if 2 <= b <= 4096]
+
+
 def main(argv: list[str] | None = None) -> None:
     a = parse_args(argv)
     if a._child:
@@ -219,6 +260,10 @@ def main(argv: list[str] | None = None) -> None:
         steps = a.baseline_steps or max((chunks + 1) * s for d, _, _, s in configs if d == dyn)
         rows.append(baseline_row(dyn, steps))
         print(f"  numpy-seq {dyn:9s} ideal  batch      1: "
+              f"{rows[-1]['agent_steps_per_s_best']:12,.0f} agent-steps/s", flush=True)
+    for batch, steps in vectorized_plan(a, configs, chunks):
+        rows.append(vectorized_row(batch, steps))
+        print(f"  numpy-vec kinematic ideal  batch {batch:6d}: "
               f"{rows[-1]['agent_steps_per_s_best']:12,.0f} agent-steps/s", flush=True)
     for dyn, sensing, batch, steps in configs:
         rows.append(run_child(dyn, sensing, batch, steps, chunks, a.set))
