@@ -228,6 +228,8 @@ def _render(args: argparse.Namespace) -> int:
                                      f"{', '.join(render.BATCH_CHOICES)}")
         source = render.load_source(args.source, list(args.set or []))
         choice = render.choose(source, args.controller, args.seed, args.pose, args.condition)
+        if args.batch == "saved":
+            render.check_saved(source, choice)
         out = render.check_output(args.out or render.default_output(source, choice))
     except render.RenderError as err:
         raise UsageError(str(err)) from None
@@ -242,11 +244,11 @@ def _render(args: argparse.Namespace) -> int:
                                    log=lambda line: print(line, file=sys.stderr))
     episode = result.episode
     if result.problems:
-        print(f"qran: warning: the replay differs from {source.run_dir} (trained as batch "
-              f"{result.batch!r}): {'; '.join(result.problems)}; the animation shows the replay",
-              file=sys.stderr)
+        print(f"qran: warning: the replay differs from {source.run_dir} (replayed "
+              f"{render.HOW[result.batch]}): {'; '.join(result.problems)}; the animation shows "
+              "the replay", file=sys.stderr)
     elif result.checked:
-        how = " (the run's batch trained again)" if result.batch == "run" else ""
+        how = f" ({render.HOW[result.batch]})" if result.batch != "seed" else ""
         print(f"replay matches {source.run_dir}{how}: {result.checked}")
     try:
         written = render.write(episode, out, args.every, args.fps,
@@ -332,10 +334,12 @@ def _parser() -> argparse.ArgumentParser:
     ren.add_argument("--every", type=int, metavar="N",
                      help="steps between frames (default: at most 100 frames)")
     ren.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
-    ren.add_argument("--batch", default="auto", metavar="auto|seed|run",
-                     help="how qran/ran are trained again: seed (the one agent), run (the run's "
-                     "whole batch: its compiled shapes, so its numbers), auto (default: seed, "
-                     "then run if the replay differs from the run)")
+    ren.add_argument("--batch", default="auto", metavar="auto|saved|seed|run",
+                     help="where the nets of qran/ran come from: saved (the run's, saved for its "
+                     "trajectory seeds: nothing is trained), seed (the one agent trained again), "
+                     "run (the run's whole batch: its compiled shapes, so its numbers), auto "
+                     "(default: saved where the run has them, then seed, then run while the "
+                     "replay differs from the run)")
     ren.add_argument("--mujoco", action="store_true",
                      help="add MuJoCo's own render of the scene (needs MUJOCO_GL=egl or osmesa)")
     ren.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",

@@ -124,6 +124,8 @@ SECTIONS: dict[str, type] = {
     "supervised_ran": ran.RANConfig,
 }
 SWEEPABLE = ("env", "ran", "qlearning", "controller", "supervised", "supervised_ran")
+# What `qran run` (versions) and `qran reproduce` (reproduce) add to config.json: not the config.
+IGNORED_TABLES = ("versions", "reproduce")
 # Section defaults that differ from the dataclass defaults. The supervised controller maps
 # (alpha, beta) to v_rot, so its network has two inputs; the paper gives no parameters for it
 # (Table I is the Q-RAN's), so it uses those of an ordinary supervised RAN fit: a finer error
@@ -283,11 +285,12 @@ def _check_sweep(table: Mapping[str, Any], parts: Mapping[str, Any]
 
 
 def _check_tables(raw: Mapping[str, Any]) -> None:
-    """Every top-level key is a known section (or ``sweep``, ``versions``) holding a table."""
+    """Every top-level key is a known section (or ``sweep``, ``versions``, ``reproduce``)
+    holding a table."""
     if not isinstance(raw, Mapping):
         raise ConfigError(f"a config is a table of sections, not {type(raw).__name__}")
     for section in raw:
-        if section not in SECTIONS and section not in ("sweep", "versions"):
+        if section not in SECTIONS and section not in ("sweep", *IGNORED_TABLES):
             raise ConfigError(
                 f"unknown section [{section}]{_suggest(section, list(SECTIONS))}; "
                 f"allowed: {', '.join(SECTIONS)}, sweep"
@@ -299,8 +302,8 @@ def _check_tables(raw: Mapping[str, Any]) -> None:
 def from_dict(raw: Mapping[str, Any]) -> Config:
     """Builds and validates a ``Config`` from a parsed TOML document or ``Config.to_dict()``.
 
-    A ``versions`` table (what ``qran run`` adds to config.json) is ignored here; see
-    ``saved_versions``.
+    The ``versions`` and ``reproduce`` tables (what ``qran run`` and ``qran reproduce`` add to
+    config.json) are ignored here; see ``saved_versions``.
     """
     _check_tables(raw)
     env_table, profile = _with_profile(raw.get("env", {}))

@@ -258,13 +258,15 @@ PROBE_AXES.update({f"health_{name}": "seeds" for name in HEALTH_NAMES})
 class GroupResult(NamedTuple):
     """Host arrays for the agents of one compile group, leading axis = agent (condition-major).
 
-    ``probe`` is ``Program.probe``'s dict (leading axes in ``PROBE_AXES``).
+    ``probe`` is ``Program.probe``'s dict (leading axes in ``PROBE_AXES``); ``nets`` the
+    (Q-network, supervised net) of the trajectory rows in full slots, leading axis = those rows.
     """
 
     log: EpisodeLog
     outcomes: dict[str, Outcome]
     trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
     probe: dict[str, np.ndarray]
+    nets: tuple[Any, Any]
 
 
 class Results(NamedTuple):
@@ -279,7 +281,9 @@ class Results(NamedTuple):
       ``probe``: the trained Q-functions probed (``Program.probe``, G = ``policy_probe.GRID``,
         A actions): ``q_grid`` [C, T, G, G, A], ``agreement`` [C, T], ``centres_outside``
         [C, S], ``grid_alpha_deg`` and ``grid_beta_deg`` [C, G], ``return_bounds`` [C, 2] and
-        ``health_<name>`` [C, S] for each of ``HEALTH_NAMES``.
+        ``health_<name>`` [C, S] for each of ``HEALTH_NAMES``;
+      ``nets``: per condition, the (Q-network, supervised net) pytrees of its T trajectory
+        seeds, [T, ...] leaves in full slots (a list: compile groups may differ in structure).
     """
 
     train: EpisodeLog
@@ -287,6 +291,7 @@ class Results(NamedTuple):
     trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
     labels: list[dict[str, Any]]
     probe: dict[str, np.ndarray]
+    nets: list[tuple[Any, Any]]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -562,11 +567,14 @@ class Program:
         agents = (self.train(group, setups, progress) if saver is None
                   else self._train_saved(index, group, setups, progress, saver))
         outcomes, trajectories = self.evaluate(group, setups, agents)
-        # In full buffers the probe's grids are the numbers of a fixed capacity (``full_slots``).
-        probe = self.probe(group, setups, self.full_slots(group, agents), trajectories)
+        # In full buffers the probe's grids are the numbers of a fixed capacity (``full_slots``),
+        # and the saved nets have one shape per config, whatever the slots training grew to.
+        full = self.full_slots(group, agents)
+        probe = self.probe(group, setups, full, trajectories)
+        nets = jax.device_get(self._trajectory_rows(group, (full.net, full.prior_net)))
         n_real = len(group.conditions) * self.experiment.seeds
         log = jax.tree.map(lambda x: x[:n_real], sharding.gather(agents.log))
-        return GroupResult(log, outcomes, trajectories, probe)
+        return GroupResult(log, outcomes, trajectories, probe, nets)
 
     def run(self, progress: bool = True, saver: Saver | None = None) -> Results:
         """Runs every group and returns ``Results`` in the order of ``labels``.
@@ -595,7 +603,8 @@ class Program:
 
 
 def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
-    """A group's agent-major arrays cut into per-condition (log, outcomes, trajectories, probe)."""
+    """A group's agent-major arrays cut into per-condition (log, outcomes, trajectories, probe,
+    nets)."""
     k = min(exp.trajectory_seeds, exp.seeds)
     out = {}
     for j, i in enumerate(group.indices):
@@ -607,6 +616,7 @@ def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[i
             {c: (t[j * k:(j + 1) * k], m[j * k:(j + 1) * k])
              for c, (t, m) in res.trajectories.items()},
             {name: v[cut[PROBE_AXES[name]]] for name, v in res.probe.items()},
+            jax.tree.map(lambda x, j=j: x[j * k:(j + 1) * k], res.nets),
         )
     return out
 
@@ -624,7 +634,7 @@ def assemble(per_cond: dict[int, tuple], labels, controllers) -> Results:
                     constant_values=np.nan) for o in order]
     probe = {name: np.stack(grids if name == "q_grid" else [o[3][name] for o in order])
              for name in order[0][3]}
-    return Results(train, evals, trajs, list(labels), probe)
+    return Results(train, evals, trajs, list(labels), probe, [o[4] for o in order])
 
 
 def build(config: Config) -> Program:

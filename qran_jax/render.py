@@ -5,11 +5,13 @@ pose P and the controller C: the start pose comes from the root key (``agent.POS
 noise from the seed's key (``agent.EVAL``), as in ``agent.evaluate``. ``replay`` runs that episode
 again with the same keys, the same ``envs.reset`` / ``envs.step`` and ``agent.controller_v_rot``,
 and keeps what ``evaluate`` throws away: the head, the camera pose, the inputs of each image and
-Q(s, u). Runs save no networks, so for "qran" (and "ran") the agent is trained again: alone
-(``engine``: every key is ``fold_in(root, seed)``, whatever the batch), or in the run's whole
-batch, whose compiled shapes give the run's floats where an agent's floats depend on them (the
-CPU backend at capacity 512). ``compare_with_run`` checks the replay against the run's
-metrics.npz; ``replay_checked`` falls back from the one agent to the run's batch.
+Q(s, u). For "qran" (and "ran") it needs the agent's nets: a run saves those of its trajectory
+seeds (metrics.npz's ``trajnet_*``, ``results.saved_net``); for other seeds, runs made before
+they were saved, or a replay that differs, the agent is trained again: alone (``engine``: every
+key is ``fold_in(root, seed)``, whatever the batch), or in the run's whole batch, whose compiled
+shapes give the run's floats where an agent's floats depend on them (the CPU backend at
+capacity 512). ``compare_with_run`` checks the replay against the run's metrics.npz;
+``replay_checked`` falls back from the saved nets to the one agent, then to the run's batch.
 
 ``camera_views`` recomputes each frame's image from ``envs.vision`` (the samples, their pixels,
 the dropped ones, the blob median, the edge fit of eqs. 16-17, the servo step of eqs. 18-19);
@@ -39,7 +41,7 @@ import jax.numpy as jnp
 import matplotlib
 import numpy as np
 
-from qran_jax import agent, engine, envs, plots, qlearning
+from qran_jax import agent, engine, envs, plots, qlearning, ran, results
 from qran_jax import config as cfg_mod
 from qran_jax.envs import vision
 
@@ -320,14 +322,17 @@ def _replay_arrays(setup: agent.Setup, net: Any, prior_net: Any, pose_id: jax.Ar
     return first, rows
 
 
-BATCHES = ("seed", "run")  # ``replay(batch=...)``: train the one agent, or the run's whole batch
-BATCH_CHOICES = ("auto", *BATCHES)  # ``replay_checked``: auto = seed, then run if they differ
+# ``replay(batch=...)``: the run's saved nets, or train the one agent, or the run's whole batch.
+BATCHES = ("saved", "seed", "run")
+BATCH_CHOICES = ("auto", *BATCHES)  # ``replay_checked``: auto = saved, seed, run while they differ
+HOW = {"saved": "with the run's saved networks", "seed": "with the agent trained alone",
+       "run": "with the run's batch trained again"}
 
 
 class Training(NamedTuple):
     """How the chosen agent is (re)built: the program, the compile group trained, its ``Setup``
     rows (host arrays, raw keys), the chosen agent's row among them, its condition, and the
-    batch kind ("seed" or "run")."""
+    batch kind ("saved", "seed" or "run")."""
 
     program: engine.Program
     group: engine.Group
@@ -340,11 +345,12 @@ class Training(NamedTuple):
 def training_plan(config: cfg_mod.Config, choice: Choice, batch: str = "seed") -> Training:
     """The batch in which the chosen (condition, seed) agent is built again.
 
-    ``batch = "seed"``: a one-agent batch [1] holding that seed's keys (``engine.make_setups``:
-    ``fold_in(root, seed)``). ``"run"``: the run's whole compile group (its conditions x seeds,
-    condition-major, as ``engine.Program.setups`` lays them), so the compiled programs have the
-    run's shapes. The group trains the supervised RAN controller when the run's did (it is the
-    prior or is evaluated) and also when the chosen controller is "ran".
+    ``batch = "seed"`` (and ``"saved"``, which trains nothing): a one-agent batch [1] holding
+    that seed's keys (``engine.make_setups``: ``fold_in(root, seed)``). ``"run"``: the run's
+    whole compile group (its conditions x seeds, condition-major, as ``engine.Program.setups``
+    lays them), so the compiled programs have the run's shapes. The group trains the supervised
+    RAN controller when the run's did (it is the prior or is evaluated) and also when the chosen
+    controller is "ran".
     """
     if batch not in BATCHES:
         raise RenderError(f"batch {batch!r}; allowed: {', '.join(BATCHES)}")
@@ -366,6 +372,52 @@ def training_plan(config: cfg_mod.Config, choice: Choice, batch: str = "seed") -
                     batch)
 
 
+def missing_nets(source: Source, choice: Choice) -> str:
+    """Why the run has no saved nets for the chosen episode, or "" if it has them (or needs
+    none: "linear"). Nets are saved for the first ``experiment.trajectory_seeds`` seeds."""
+    if choice.controller == "linear":
+        return ""
+    if source.arrays is None:
+        return f"{source.name} is a config: no saved networks"
+    shape = next((v.shape for k, v in source.arrays.items() if k.startswith("trajnet_q_")), None)
+    if shape is None:
+        return (f"{source.run_dir / 'metrics.npz'} has no saved networks (a run made before "
+                "runs saved them)")
+    if choice.seed >= shape[1]:
+        return (f"seed {choice.seed} has no saved networks (the run saved those of its "
+                f"{shape[1]} trajectory seeds)")
+    return ""
+
+
+def check_saved(source: Source, choice: Choice) -> None:
+    """Raises RenderError where the run has no saved nets for the chosen episode
+    (``missing_nets``): ``--batch saved`` has nothing to replay with."""
+    why = missing_nets(source, choice)
+    if why:
+        raise RenderError(f"--batch saved: {why}; allowed: auto, seed, run")
+
+
+def saved_nets(source: Source, plan: Training, choice: Choice) -> tuple[Any, Any]:
+    """(Q-network, supervised net) of the chosen agent as the run saved them (full slots), or
+    (None, None) for "linear"; call it inside the program's precision (float64 nets).
+
+    Raises:
+      RenderError: the run saved none for it (``missing_nets``), or none that fit its config.
+    """
+    check_saved(source, choice)
+    if choice.controller == "linear":
+        return None, None
+    c = plan.cond
+    like = jax.eval_shape(lambda key: (qlearning.init_net(c.ran, c.q, key),
+                                       ran.init(c.supervised_ran)), jax.random.key(0))
+    nets = tuple(results.saved_net(source.arrays, prefix, shapes, choice.condition, choice.seed)
+                 for prefix, shapes in zip(results.NET_PREFIXES, like, strict=True))
+    if any(net is None for net in nets):
+        raise RenderError(f"--batch saved: the networks in {source.run_dir / 'metrics.npz'} do "
+                          "not fit its config.json; allowed: auto, seed, run")
+    return nets
+
+
 def trained_nets(plan: Training, which: str, log: Callable[[str], None] = lambda _: None,
                  again: bool = True) -> tuple[Any, Any]:
     """(Q-network, supervised net) of the chosen agent, unbatched.
@@ -384,8 +436,7 @@ def trained_nets(plan: Training, which: str, log: Callable[[str], None] = lambda
     else:
         what = "the agent" if plan.batch == "seed" else f"the run's batch of {n_agents} agents"
         episodes = f"{program.experiment.train_episodes} episodes"
-        log(f"qran: training {what} again ({episodes}; runs save no networks) ..." if again
-            else f"qran: training {what} ({episodes}) ...")
+        log(f"qran: training {what} {'again ' if again else ''}({episodes}) ...")
         agents = program.train(group, program_rows(plan))
     pick = lambda x: np.asarray(x)[plan.row]  # noqa: E731
     return jax.tree.map(pick, agents.net), jax.tree.map(pick, agents.prior_net)
@@ -399,18 +450,20 @@ def program_rows(plan: Training) -> agent.Setup:
 
 def replay(source: Source, choice: Choice, batch: str = "seed",
            log: Callable[[str], None] = lambda _: None) -> Episode:
-    """Replays the chosen evaluation episode (training the agent first where its net is needed).
+    """Replays the chosen evaluation episode (with the nets it needs: saved or trained).
 
     Args:
       source: the run or config (``load_source``).
       choice: the episode (``choose``).
-      batch: "seed" trains the one agent; "run" the run's whole batch (``training_plan``).
+      batch: "saved" replays with the run's saved nets (``saved_nets``; nothing is trained);
+        "seed" trains the one agent; "run" the run's whole batch (``training_plan``).
       log: takes progress lines (training).
     """
     plan = training_plan(source.config, choice, batch)
     cond = plan.cond
     with plan.program.precision():
-        net, prior = trained_nets(plan, choice.controller, log, again=source.run_dir is not None)
+        net, prior = (saved_nets(source, plan, choice) if batch == "saved" else
+                      trained_nets(plan, choice.controller, log, again=source.run_dir is not None))
         row = jax.tree.map(lambda x: x[plan.row], plan.setups)
         first, rows = jax.device_get(_replay_arrays(row, net, prior, jnp.int32(choice.pose),
                                                     choice.controller, cond.env.t_max))
@@ -474,7 +527,7 @@ def compare_with_run(episode: Episode, arrays: dict[str, np.ndarray], choice: Ch
 
 class Checked(NamedTuple):
     """A replay and its check against the run: the differences (empty: none, or nothing to
-    check), what was checked ("" for a config), and the batch that trained it."""
+    check), what was checked ("" for a config), and the batch whose nets it replayed."""
 
     episode: Episode
     problems: list[str]
@@ -482,29 +535,43 @@ class Checked(NamedTuple):
     batch: str
 
 
+def attempts(source: Source, choice: Choice, batch: str) -> tuple[str, ...]:
+    """The batches ``replay_checked`` tries in turn: ``batch`` alone, or for "auto" the run's
+    saved nets where it has them, then the one agent trained, then the run's batch ("linear"
+    needs no net: its one replay)."""
+    if batch != "auto":
+        return (batch,)
+    if choice.controller == "linear":
+        return ("seed",)
+    return (*(() if missing_nets(source, choice) else ("saved",)), "seed", "run")
+
+
 def replay_checked(source: Source, choice: Choice, batch: str = "auto",
                    log: Callable[[str], None] = lambda _: None) -> Checked:
     """``replay``, then ``compare_with_run`` where the source is a run.
 
-    ``batch = "auto"`` trains the one agent first; if its replay differs from the run and a
-    network was trained, it trains the run's whole batch again and replays that (on the CPU
-    backend an agent's floats can depend on the shapes of the program it was compiled in, so a
-    one-agent batch can drift from the run's numbers, docs/render.md).
+    ``batch = "auto"`` replays with the run's saved nets where it has them; while a replay
+    differs from the run it trains the one agent, then the run's whole batch again (``attempts``;
+    a replay in a batch of one can round differently from the run's batch, and on the CPU
+    backend an agent's training floats can depend on the shapes of the program it was compiled
+    in, docs/render.md).
     """
     if batch not in BATCH_CHOICES:
         raise RenderError(f"--batch {batch!r}; allowed: {', '.join(BATCH_CHOICES)}")
-    first = "seed" if batch == "auto" else batch
-    episode = replay(source, choice, first, log)
-    if source.arrays is None:
-        return Checked(episode, [], "", first)
-    problems, checked = compare_with_run(episode, source.arrays, choice)
-    if problems and batch == "auto" and choice.controller != "linear":
-        log(f"qran: the one-agent replay differs from the run ({problems[0]}); trying the run's "
-            "batch (--batch run) ...")
-        episode = replay(source, choice, "run", log)
+    why = missing_nets(source, choice) if source.arrays is not None else ""
+    if batch == "auto" and why:
+        log(f"qran: note: {why}; training the agent")
+    tries = attempts(source, choice, batch)
+    for i, kind in enumerate(tries):
+        episode = replay(source, choice, kind, log)
+        if source.arrays is None:
+            return Checked(episode, [], "", kind)
         problems, checked = compare_with_run(episode, source.arrays, choice)
-        first = "run"
-    return Checked(episode, problems, checked, first)
+        if problems and i + 1 < len(tries):
+            log(f"qran: the replay {HOW[kind]} differs from the run ({problems[0]}); trying "
+                f"--batch {tries[i + 1]} ({HOW[tries[i + 1]]}) ...")
+            continue
+        return Checked(episode, problems, checked, kind)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -651,8 +651,51 @@ class Row:
 
 
 @dataclasses.dataclass
+class Strip:
+    """One episode strip of a claim's section: an evaluation episode of a trajectory seed drawn
+    frame by frame (``strip_episodes`` picks it, ``reproduce.make_strips`` draws it).
+
+    Attributes:
+      controller: the controller evaluated.
+      outcome: "success" (at the goal) or "failure" (not at the goal: a failure or the time-out).
+      episode: (condition, seed, pose) of the first such episode, or None: there is none.
+      path: the PNG, relative to REPORT.md ("": not drawn).
+      text: what the strip shows, or why there is none.
+    """
+
+    controller: str
+    outcome: str
+    episode: tuple[int, int, int] | None
+    path: str = ""
+    text: str = ""
+
+
+def strip_episodes(run: RunData) -> list[Strip]:
+    """For each evaluated controller, the first successful and the first failed evaluation
+    episode among the trajectory seeds (by condition, then seed, then pose), not drawn yet;
+    where there is none the strip says so."""
+    out = []
+    for ctrl in run.controllers:
+        traj = run.arrays.get(f"traj_{ctrl}")
+        n_traj = 0 if traj is None else traj.shape[1]
+        success = np.asarray(run.arrays[f"eval_{ctrl}_success"][:, :n_traj], bool)
+        for outcome, hits, none in (("success", success, "none succeeded"),
+                                    ("failure", ~success, "none failed")):
+            found = np.argwhere(hits)
+            if len(found):
+                out.append(Strip(ctrl, outcome, (int(found[0, 0]), int(found[0, 1]),
+                                                 int(found[0, 2]))))
+            else:
+                why = (f"{none} ({hits.size} episodes of the trajectory seeds)" if n_traj
+                       else "no trajectory seed was saved")
+                out.append(Strip(ctrl, outcome, None, text=why))
+    return out
+
+
+@dataclasses.dataclass
 class ClaimResult:
-    """A claim analysed on one dynamics' run (``run`` None: not run)."""
+    """A claim analysed on one dynamics' run (``run`` None: not run); ``strips`` and
+    ``strip_note`` are its episode strips and why some were not drawn (``reproduce``)."""
 
     claim: ClaimSpec
     dynamics: str
@@ -662,6 +705,8 @@ class ClaimResult:
     paper: str = ""
     ours: str = ""
     figures: list[str] = dataclasses.field(default_factory=list)
+    strips: list[Strip] = dataclasses.field(default_factory=list)
+    strip_note: str = ""
 
     @property
     def verdict(self) -> str:
@@ -673,7 +718,8 @@ class ClaimResult:
         return {"claim": self.claim.id, "section": self.claim.section, "dynamics": self.dynamics,
                 "run": self.run, "verdict": self.verdict, "paper": self.paper, "ours": self.ours,
                 "rows": [dataclasses.asdict(r) for r in self.rows], "notes": self.notes,
-                "figures": self.figures}
+                "figures": self.figures, "strips": [dataclasses.asdict(s) for s in self.strips],
+                "strip_note": self.strip_note}
 
 
 def _match_rate_row(what: str, r: Mapping[str, Any], paper: PaperResult) -> Row:
@@ -1712,6 +1758,28 @@ def differences(results: Sequence[ClaimResult]) -> list[str]:
     return out
 
 
+def render_strips(res: ClaimResult) -> list[str]:
+    """The markdown of a claim's episode strips (lines): what they are, then each one's line
+    and image, then the note on those not drawn."""
+    if not res.strips and not res.strip_note:
+        return []
+    out = []
+    if res.strips:
+        names = ", ".join(f"{NAMES.get(s.controller, s.controller)} {s.outcome}"
+                          for s in res.strips)
+        out += [f"Episode strips: {names} (for each controller the first evaluation episode of "
+                "the trajectory seeds that reached the goal and the first that did not, "
+                "replayed with the run's saved networks; frames from the first step to the "
+                "last, one below the other).", ""]
+    for s in res.strips:
+        out += [f"**{NAMES.get(s.controller, s.controller)} {s.outcome}**: {s.text}.", ""]
+        if s.path:
+            out += [f"![{Path(s.path).stem}]({s.path})", ""]
+    if res.strip_note:
+        out += [res.strip_note, ""]
+    return out
+
+
 def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
            runs_meta: Sequence[Mapping[str, Any]], command: str = "",
            studies: Sequence[StudyResult] | None = None,
@@ -1760,6 +1828,7 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
             out.append("")
         for fig in res.figures:
             out += [f"![{Path(fig).stem}]({fig})", ""]
+        out += render_strips(res)
     if studies is not None:
         out += render_studies(studies, takes)
     diffs = differences(results)

@@ -7,7 +7,9 @@ each group's training phase), and written by ``results.write_run`` into
 ``DIR/runs/<claim>[-<dynamics>]`` (``-<dynamics>`` only with ``--dynamics both``), with what
 ``qran reproduce`` measured in config.json's ``reproduce`` entry (docs/outputs.md). One progress
 line per experiment gives its time and an overall ETA. Then ``report.analyze`` tests each claim
-and ``report.render`` writes ``DIR/REPORT.md``, ``DIR/report.json`` and ``DIR/figures/*.png``.
+and ``report.render`` writes ``DIR/REPORT.md``, ``DIR/report.json`` and ``DIR/figures/*.png``,
+with each claim's episode strips (``make_strips``: ``render`` replays evaluation episodes of the
+trajectory seeds with the networks the run saved; nothing is trained again).
 
 The studies beyond Section V (``report.STUDIES``: ``configs/studies/<study>.toml``, a base
 config plus a ``[study]`` table of parts; docs/studies.md) run only when ``--only`` names them
@@ -33,9 +35,12 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qran_jax import compile_cache, report
+
+if TYPE_CHECKING:
+    from qran_jax import render
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
@@ -448,6 +453,71 @@ def make_figures(claim: str, run: report.RunData, runs: dict[str, report.RunData
     return paths
 
 
+STRIP_FRAMES = 6  # frames of an episode strip in REPORT.md
+
+
+def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip], str]:
+    """Draws a claim run's episode strips (``report.strip_episodes``) into ``fig_dir``.
+
+    Each episode is replayed with the run's saved networks (``render``, batch "saved") and
+    checked against the run; nothing is trained again, so a strip whose networks the run did
+    not save (a run made before they were saved) is left out.
+
+    Returns:
+      (the strips, paths relative to ``fig_dir``'s parent; a one-line note naming the
+      controllers left out, "" if none).
+    """
+    from qran_jax import render
+    from qran_jax.config import ConfigError
+
+    try:
+        source = render.load_source(run.path)
+    except (ConfigError, render.RenderError) as err:  # e.g. a config.json of an older version
+        return [], f"Episode strips not drawn: {err}."
+    strips, lacking = [], []
+    for strip in report.strip_episodes(run):
+        if strip.episode is not None:
+            c, seed, pose = strip.episode
+            choice = render.choose(source, strip.controller, seed, pose, c)
+            if render.missing_nets(source, choice):  # nets are saved for every trajectory seed
+                lacking.append(report.NAMES.get(strip.controller, strip.controller))
+                continue
+            strip = _draw_strip(source, choice, strip, fig_dir)
+        strips.append(strip)
+    note = (f"Episode strips of {', '.join(dict.fromkeys(lacking))} not drawn: "
+            f"`runs/{run.name}` has no saved networks (a run made before runs saved them, and "
+            "the report trains nothing); "
+            f"`qran reproduce --only {run.meta.get('claim', run.name)} --force` reruns the claim."
+            if lacking else "")
+    return strips, note
+
+
+def _draw_strip(source: render.Source, choice: render.Choice, strip: report.Strip,
+                fig_dir: Path) -> report.Strip:
+    """``strip`` drawn from the replay of its episode with the saved networks, or with a line
+    saying why not: the replay ends otherwise than the run's episode. A replay that ends as the
+    run's but whose path differs by rounding (docs/render.md) is drawn, and the line says so."""
+    from qran_jax import render
+
+    several = len(source.arrays["train_success"]) > 1
+    where = (f"seed {choice.seed}, pose {choice.pose}"
+             + (f", condition {choice.condition}" if several else ""))
+    checked = render.replay_checked(source, choice, "saved")
+    episode, index = checked.episode, (choice.condition, choice.seed, choice.pose)
+    recorded = (int(source.arrays[f"eval_{choice.controller}_steps"][index]),
+                bool(source.arrays[f"eval_{choice.controller}_success"][index]))
+    if (episode.steps, episode.success) != recorded:
+        return dataclasses.replace(strip, text=f"{where}: not drawn, the replay with the saved "
+                                   f"networks ends otherwise than the run ({checked.problems[0]})")
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    path = fig_dir / f"{source.name}-strip-{strip.controller}-{strip.outcome}.png"
+    render.write(episode, path, title=render.describe(source, choice, episode),
+                 strip_frames=STRIP_FRAMES)
+    drift = f"; the replay's {checked.problems[0]}" if checked.problems else ""
+    return dataclasses.replace(strip, path=f"{fig_dir.name}/{path.name}",
+                               text=f"{where}, {render.outcome_text(episode)}{drift}")
+
+
 def _run_meta(run: report.RunData, claim: str, dyn: str) -> dict[str, Any]:
     m = run.meta
     return {
@@ -512,7 +582,8 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
             run = runs[claim]
             if run is not None:
                 res.figures = make_figures(claim, run, runs, fig_dir)
-                n_fig += len(res.figures)
+                res.strips, res.strip_note = make_strips(run, fig_dir)
+                n_fig += len(res.figures) + sum(1 for s in res.strips if s.path)
                 metas.append(_run_meta(run, claim, dyn))
             results.append(res)
     found = study_runs(runs_dir)

@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from qran_jax import stats
@@ -139,7 +140,80 @@ def metrics_arrays(results: Results) -> dict[str, np.ndarray]:
     arrays["traj_fields"] = np.asarray(TRAJ_FIELDS)
     if results.probe:
         arrays.update(_probe_arrays(results.probe))
+    arrays.update(_net_arrays(results.nets))
     return arrays
+
+
+# metrics.npz's ``trajnet_<prefix>_<leaf>``: the Q-network ("q") and the supervised net ("prior").
+NET_PREFIXES = ("q", "prior")
+
+
+def leaf_items(tree: Any) -> list[tuple[str, Any]]:
+    """(name, leaf) of every leaf of a pytree, named by its path: ``centers``, ``params_0_1``."""
+    return [(jax.tree_util.keystr(path, simple=True, separator="_"), leaf)
+            for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+def _net_arrays(nets: list[tuple[Any, Any]]) -> dict[str, np.ndarray]:
+    """``trajnet_q_<leaf>`` and ``trajnet_prior_<leaf>`` [C, T, ...]: the trajectory seeds'
+    nets (``Results.nets``), one array per pytree leaf.
+
+    Compile groups may hold nets of other shapes or structures (a swept capacity, action set, Q
+    form or approximator), so each leaf is stacked at its largest shape over the conditions,
+    zero-padded; ``saved_net`` cuts a condition's own shape back out.
+    """
+    out = {}
+    for i, prefix in enumerate(NET_PREFIXES):
+        per_cond = [dict(leaf_items(pair[i])) for pair in nets]
+        for name in dict.fromkeys(k for leaves in per_cond for k in leaves):
+            out[f"trajnet_{prefix}_{name}"] = _stack_padded([leaves.get(name)
+                                                             for leaves in per_cond])
+    return out
+
+
+def _stack_padded(parts: list[np.ndarray | None]) -> np.ndarray:
+    """[C, T, ...] of per-condition [T, ...] arrays, zero-padded to the largest shape; a part of
+    fewer axes gets leading axes of size 1 after T first, and a missing part (None) is zeros."""
+    given = [np.asarray(p) for p in parts if p is not None]
+    ndim = max(p.ndim for p in given)
+
+    def lift(p: np.ndarray) -> np.ndarray:
+        return p.reshape(p.shape[:1] + (1,) * (ndim - p.ndim) + p.shape[1:])
+
+    shape = tuple(int(n) for n in np.max([lift(p).shape for p in given], axis=0))
+    out = np.zeros((len(parts), *shape), np.result_type(*given))
+    for c, p in enumerate(parts):
+        if p is not None:
+            p = lift(np.asarray(p))
+            out[(c, *(slice(0, n) for n in p.shape))] = p
+    return out
+
+
+def saved_net(arrays: dict[str, np.ndarray], prefix: str, like: Any, c: int, t: int) -> Any:
+    """Condition ``c``'s net of trajectory seed ``t`` from metrics.npz (``trajnet_<prefix>_*``).
+
+    Args:
+      arrays: the run's metrics.npz arrays.
+      prefix: "q" (the Q-network) or "prior" (the supervised net), ``NET_PREFIXES``.
+      like: a net of the condition's structure, shapes and dtypes in full slots (e.g.
+        ``jax.eval_shape`` of a fresh one).
+      c, t: the condition and the trajectory seed.
+
+    Returns:
+      The net as host arrays in ``like``'s structure, or None where the run saved none that
+      fits (a run made before nets were saved, a seed past its trajectory seeds).
+    """
+    leaves = []
+    for name, leaf in leaf_items(like):
+        saved = arrays.get(f"trajnet_{prefix}_{name}")
+        if saved is None or t >= saved.shape[1] or saved.ndim - 2 < len(leaf.shape):
+            return None
+        x = np.asarray(saved[c, t])
+        x = x[(0,) * (x.ndim - len(leaf.shape))][tuple(slice(0, n) for n in leaf.shape)]
+        if x.shape != tuple(leaf.shape):
+            return None
+        leaves.append(x.astype(leaf.dtype))
+    return jax.tree.unflatten(jax.tree.structure(like), leaves)
 
 
 def _probe_arrays(probe: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -121,7 +121,8 @@ def test_config_json_round_trips_with_sweep_and_versions(tmp_path):
     cfg = C.load(write(tmp_path, '[ran]\neta0 = 0.25\n[sweep]\n"env.position_angle_range_deg" = '
                                  '[[-20.0, 20.0], [-30, 30]]\n"ran.capacity" = [16, 32]\n'))
     path = tmp_path / "config.json"
-    path.write_text(json.dumps({**cfg.to_dict(), "versions": {"jax": "0.0"}}))
+    path.write_text(json.dumps({**cfg.to_dict(), "versions": {"jax": "0.0"},
+                                "reproduce": {"claim": "basis"}}))  # qran reproduce's entry
     assert C.load(path) == cfg
     assert C.load(path, ["ran.eta0=0.3"]).ran.eta0 == 0.3
     path.write_text("[1, 2]")

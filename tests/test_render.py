@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from qran_jax import cli, render
+from qran_jax import cli, engine, mlp_q, qlearning, ran, render, results
 from qran_jax.envs import vision
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = str(ROOT / "configs" / "quickstart.toml")
 # Camera sensing (the camera panel needs images, the replay the seed's noise key), 2 seeds, 2
-# short episodes, one seed's trajectories saved, a small net. Q-RAN alone: the linear controller
-# is rendered from a config. The renders of the run retrain with --batch run: the run's shapes,
-# so this process compiles the training once.
+# short episodes, one seed's trajectories (and nets) saved, a small net. Q-RAN alone: the linear
+# controller is rendered from a config. The renders of the run that retrain use --batch run: the
+# run's shapes, so this process compiles the training once.
 TINY = ["--seeds", "2", "--set", "experiment.train_episodes=2", "--set", "experiment.eval_poses=2",
         "--set", "env.t_max=60", "--set", "ran.capacity=32", "--set",
         "experiment.trajectory_seeds=1", "--set", "experiment.chunk_steps=200", "--set",
@@ -139,6 +139,116 @@ def test_a_replay_that_differs_is_one_warning(tiny_run, tmp_path, capsys):
     assert out.is_file()
 
 
+def test_the_saved_nets_are_the_nets_of_the_runs_trajectories(tiny_run, episode):
+    arrays = np.load(tiny_run / "metrics.npz")
+    assert arrays["trajnet_q_weights"].shape == (1, 1, 32)  # [C, T, capacity]
+    assert arrays["trajnet_prior_count"].shape == (1, 1)
+    source = render.load_source(tiny_run)
+    choice = render.choose(source, "qran", 0, 0)
+    saved = render.saved_nets(source, render.training_plan(source.config, choice, "saved"), choice)
+    trained = render.trained_nets(render.training_plan(source.config, choice, "run"), "qran")
+    trained = [ran.resize(t, ran.slots(n)) for t, n in zip(trained, saved, strict=True)]
+    for a, b in zip(jax.tree.leaves(saved), jax.tree.leaves(trained), strict=True):
+        np.testing.assert_array_equal(a, b)  # the run's batch trained again: the same nets
+    assert int(saved[0].count) > 0
+    replayed = render.replay(source, choice, "saved")  # the recorded episode, step by step
+    np.testing.assert_array_equal(replayed.pose, episode.pose)
+    assert replayed.steps == arrays["eval_qran_steps"][0, 0, 0]
+    assert render.compare_with_run(replayed, arrays, choice)[0] == []
+
+
+def _no_training(monkeypatch) -> None:
+    def refuse(*args, **kwargs):
+        raise AssertionError("trained")
+
+    monkeypatch.setattr(render, "trained_nets", refuse)
+    monkeypatch.setattr(engine.Program, "train", refuse)
+    monkeypatch.setattr(engine.Program, "init", refuse)
+
+
+def test_render_with_the_saved_nets_trains_nothing(tiny_run, tmp_path, capsys, monkeypatch):
+    _no_training(monkeypatch)
+    out = tmp_path / "saved.png"
+    assert cli.main(["render", str(tiny_run), "--pose", "1", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "replay matches" in captured.out and "(with the run's saved networks)" in captured.out
+    assert captured.err == "" and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_saved_replay_that_differs_falls_back_to_training(tiny_run, tmp_path, capsys,
+                                                            monkeypatch):
+    run = tmp_path / "changed"
+    shutil.copytree(tiny_run, run)
+    arrays = dict(np.load(run / "metrics.npz"))
+    good = render.load_source(tiny_run)
+    arrays["trajnet_q_weights"] = -arrays["trajnet_q_weights"]  # another greedy policy
+    np.savez(run / "metrics.npz", **arrays)
+    calls = []
+
+    def saved_instead(plan, which, log=lambda _: None, again=True):  # the run's nets, untrained
+        calls.append(plan.batch)
+        choice = render.Choice(which, 0, 0, 0)
+        return render.saved_nets(good, render.training_plan(good.config, choice, "saved"), choice)
+
+    monkeypatch.setattr(render, "trained_nets", saved_instead)
+    source = render.load_source(run)
+    checked = render.replay_checked(source, render.choose(source, "qran", 0, 0),
+                                    log=lambda line: print(line))
+    assert calls == ["seed"] and checked.problems == [] and checked.batch == "seed"
+    (line,) = capsys.readouterr().out.splitlines()
+    assert line.startswith("qran: the replay with the run's saved networks differs from the run")
+    assert "trying --batch seed" in line
+
+
+def test_a_run_without_saved_nets_is_trained_again(tiny_run, tmp_path, capsys, monkeypatch):
+    old = tmp_path / "old"  # as runs were written before they saved nets
+    shutil.copytree(tiny_run, old)
+    arrays = {k: v for k, v in np.load(old / "metrics.npz").items()
+              if not k.startswith("trajnet_")}
+    np.savez(old / "metrics.npz", **arrays)
+    source = render.load_source(old)
+    choice = render.choose(source, "qran", 0, 1)
+    assert "has no saved networks" in render.missing_nets(source, choice)
+    assert render.attempts(source, choice, "auto") == ("seed", "run")
+    new = render.load_source(tiny_run)
+    assert render.attempts(new, choice, "auto") == ("saved", "seed", "run")
+    assert render.attempts(new, render.choose(new, "qran", 1, 1), "auto") == ("seed", "run")
+    out = tmp_path / "old.gif"
+    assert cli.main(["render", str(old), "--pose", "1", "--batch", "run", "--every", "30",
+                     "--out", str(out)]) == 0
+    assert "replay matches" in capsys.readouterr().out and out.is_file()
+    assert cli.main(["render", str(old), "--batch", "saved"]) == 2
+    assert "--batch saved: " in _one_line(capsys.readouterr().err, "qran: error: ")
+
+
+def test_saved_nets_of_other_shapes_and_structures_round_trip():
+    """Conditions of a sweep may save nets of other capacities, action sets, Q forms or
+    approximators: every one comes back as it was saved."""
+    rng = np.random.default_rng(0)
+
+    def filled(tree):  # a batch of T = 2 nets with every leaf random
+        return jax.tree.map(lambda x: rng.normal(size=(2, *np.shape(x))).astype(np.asarray(
+            x).dtype), tree)
+
+    joint = ran.init(ran.RANConfig(capacity=8))
+    per_action = qlearning.init_net(ran.RANConfig(capacity=16), qlearning.QConfig(
+        q_form="per_action", actions=(-8.0, 0.0, 8.0)), jax.random.key(0))
+    mlp = mlp_q.init(jax.random.key(1), 3, (4,), 2, "adam")
+    nets = [(filled(q), filled(ran.init(ran.RANConfig(capacity=c, input_dim=2))))
+            for q, c in ((joint, 4), (per_action, 8), (mlp, 4))]
+    arrays = results._net_arrays(nets)
+    assert arrays["trajnet_q_centers"].shape == (3, 2, 3, 16, 3)  # the largest of each axis
+    for c, (q, prior) in enumerate(nets):
+        for t in range(2):
+            for prefix, net in zip(results.NET_PREFIXES, (q, prior), strict=True):
+                like = jax.tree.map(lambda x, t=t: x[t], net)
+                back = results.saved_net(arrays, prefix, like, c, t)
+                for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(like), strict=True):
+                    np.testing.assert_array_equal(a, b)
+    assert results.saved_net(arrays, "q", joint, 0, 2) is None  # past the trajectory seeds
+    assert results.saved_net({}, "q", joint, 0, 0) is None  # a run without saved nets
+
+
 def test_the_one_agent_batch_has_the_runs_keys_for_that_seed(tiny_run):
     source = render.load_source(tiny_run)
     choice = render.choose(source, "qran", 1, 0)
@@ -185,7 +295,9 @@ def test_frame_selection():
     (["--out", "x.jpg"], "unknown format '.jpg'; allowed: .gif, .png, .mp4"),
     (["--set", "ran.eta0=0.1"], "--set changes a config"),
     (["--every", "0"], "--every 0: allowed: 1 or more"),
-    (["--batch", "all"], "--batch 'all'; allowed: auto, seed, run"),
+    (["--batch", "all"], "--batch 'all'; allowed: auto, saved, seed, run"),
+    (["--batch", "saved", "--seed", "1"], "--batch saved: seed 1 has no saved networks (the "
+     "run saved those of its 1 trajectory seeds)"),
 ])
 def test_bad_input_exits_2_with_one_line(tiny_run, capsys, args, message):
     assert cli.main(["render", str(tiny_run), *args]) == 2
@@ -255,4 +367,4 @@ def test_only_the_cli_imports_render():
                      [a.name for a in node.names] if isinstance(node, ast.Import) else [])
             if "qran_jax.render" in names:
                 importers.add(path.relative_to(pkg).as_posix())
-    assert importers == {"cli.py"}
+    assert importers == {"cli.py", "reproduce.py"}  # the command line, the report's strips

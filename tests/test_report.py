@@ -7,6 +7,7 @@ directory for every figure, bad input included.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -324,6 +325,37 @@ def test_report_renders_every_claim_once(fixture_runs):
                    "## Where the results differ from the paper"):
         assert needle in text, needle
     json.dumps([r.to_dict() for r in results])  # report.json is JSON
+
+
+def test_strips_are_the_first_success_and_failure_of_the_trajectory_seeds(fixture_runs,
+                                                                           tmp_path):
+    run = report.load_run(fixture_runs["online-2m"])
+    strips = report.strip_episodes(run)
+    assert [(s.controller, s.outcome) for s in strips] == [
+        ("linear", "success"), ("linear", "failure"), ("qran", "success"), ("qran", "failure")]
+    for s in strips:
+        success = run.arrays[f"eval_{s.controller}_success"][:, :2]  # the 2 trajectory seeds
+        hits = success if s.outcome == "success" else ~success
+        found = [tuple(int(i) for i in x) for x in np.argwhere(hits)]  # condition, seed, pose
+        assert s.episode == (found[0] if found else None)
+    every = report.load_run(make_run(tmp_path / "all", "all",
+                                     rates=[{"linear": 1.0, "qran": 0.0}]))
+    linear_ok, linear_failed, qran_ok, _ = report.strip_episodes(every)
+    assert linear_failed.episode is None
+    assert linear_failed.text == "none failed (12 episodes of the trajectory seeds)"
+    assert qran_ok.episode is None and qran_ok.text.startswith("none succeeded")
+    drawn = dataclasses.replace(linear_ok, path="figures/all-strip-linear-success.png",
+                                text="seed 0, pose 0, goal at step 450")
+    res = report.ClaimResult(report.CLAIMS[0], "kinematic", "all", strips=[drawn, linear_failed],
+                             strip_note="Episode strips of Q-RAN not drawn: no saved networks.")
+    text = "\n".join(report.render_strips(res))
+    assert text.startswith("Episode strips: linear success, linear failure (")
+    assert ("**linear success**: seed 0, pose 0, goal at step 450.\n\n"
+            "![all-strip-linear-success](figures/all-strip-linear-success.png)") in text
+    assert "**linear failure**: none failed (12 episodes" in text
+    assert text.rstrip().endswith("Q-RAN not drawn: no saved networks.")
+    assert report.render_strips(report.ClaimResult(report.CLAIMS[0], "kinematic", "all")) == []
+    json.dumps(res.to_dict())
 
 
 def test_provenance_helpers(tmp_path, monkeypatch):

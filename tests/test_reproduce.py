@@ -8,11 +8,13 @@ benchmark-like run, not a unit test (`pytest -m slow` runs every claim tiny).
 from __future__ import annotations
 
 import json
+import shutil
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from qran_jax import cli, plots, report, reproduce
 from qran_jax import config as cfg_mod
@@ -118,18 +120,51 @@ def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
     assert meta["groups"] and meta["groups"][0]["agent_steps"] > 0
     assert meta["config_hash"][:16] in text and "root_seed 0: seeds 0..1" in text
     figures = sorted(p.name for p in (tiny / "figures").iterdir())
-    assert figures == [f"online-2m-{k}.png" for k in ("learning", "neurons", "policy",
-                                                        "profiles", "trajectories")]
+    strips = [name for name in figures if "-strip-" in name]
+    assert sorted(set(figures) - set(strips)) == [
+        f"online-2m-{k}.png" for k in ("learning", "neurons", "policy", "profiles", "trajectories")]
     for name in figures:
         assert (tiny / "figures" / name).read_bytes()[:8] == PNG
         assert f"(figures/{name})" in text
     rep = json.loads((tiny / "report.json").read_text())
     assert [c["claim"] for c in rep["claims"]] == list(report.CLAIM_IDS)
+    section = text.split("## 1. ")[1].split("## 2. ")[0]
+    assert ("Episode strips: linear success, linear failure, Q-RAN success, Q-RAN failure ("
+            in section)
+    arrays = np.load(run / "metrics.npz")
+    (claim,) = [c for c in rep["claims"] if c["claim"] == "online-2m"]
+    assert strips and sorted(Path(s["path"]).name for s in claim["strips"] if s["path"]) == strips
+    for s in claim["strips"]:
+        name = report.NAMES[s["controller"]]
+        if s["episode"] is None:  # none of that outcome among the trajectory seeds
+            assert f"**{name} {s['outcome']}**: none " in section
+            continue
+        c, seed, pose = s["episode"]
+        assert seed < 1 and s["path"]  # a trajectory seed, drawn
+        assert bool(arrays[f"eval_{s['controller']}_success"][c, seed, pose]) == (
+            s["outcome"] == "success")
+        assert f"**{name} {s['outcome']}**: seed {seed}, pose {pose}, " in section
+        with Image.open(tiny / s["path"]) as png:  # 6 frames one below the other
+            assert png.height > 5.5 * png.width * 4.1 / 12.6
     assert rep["provenance"]["versions"]["scipy"] and "device_kind" in rep["provenance"]["device"]
 
 
-def test_report_only_redraws_the_same_tables(tiny):
+def _no_training(monkeypatch) -> None:
+    from qran_jax import engine, render
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("trained")
+
+    monkeypatch.setattr(render, "trained_nets", refuse)
+    monkeypatch.setattr(engine.Program, "train", refuse)
+
+
+def test_report_only_redraws_the_same_tables(tiny, monkeypatch):
+    _no_training(monkeypatch)  # the strips replay the saved networks
     before = (tiny / "REPORT.md").read_text()
+    strips = sorted((tiny / "figures").glob("*-strip-*.png"))
+    for path in strips:
+        path.unlink()
     assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--report-only",
                      "--out", str(tiny)]) == 0
     after = (tiny / "REPORT.md").read_text()
@@ -138,6 +173,25 @@ def test_report_only_redraws_the_same_tables(tiny):
         return [ln for ln in text.splitlines() if not ln.startswith("- wall time:")]
 
     assert tables(after) == tables(before)
+    assert strips and all(p.is_file() for p in strips)  # redrawn
+    assert not [p for p in (tiny / "figures").iterdir() if p.name.startswith(".")]
+
+
+def test_a_run_without_saved_nets_gets_a_note_not_training(tiny, tmp_path, monkeypatch):
+    _no_training(monkeypatch)
+    old = tmp_path / "runs" / "online-2m"  # as runs were written before they saved nets
+    shutil.copytree(tiny / "runs" / "online-2m", old)
+    arrays = {k: v for k, v in np.load(old / "metrics.npz").items()
+              if not k.startswith("trajnet_")}
+    np.savez(old / "metrics.npz", **arrays)
+    strips, note = reproduce.make_strips(report.load_run(old), tmp_path / "figures")
+    kept = [(s.controller, s.outcome) for s in strips]
+    assert kept[:2] == [("linear", "success"), ("linear", "failure")]  # no network needed
+    assert len(kept) < 4 and all(s.episode is None for s in strips[2:])  # "none ...": no net
+    assert note.startswith("Episode strips of Q-RAN not drawn: `runs/online-2m` has no saved "
+                           "networks")
+    drawn = [s.path for s in strips if s.path]
+    assert drawn and all((tmp_path / p).is_file() for p in drawn)
 
 
 @pytest.mark.parametrize("figure", [f for f in plots.FIGURES if f != "sweep"])
@@ -169,3 +223,23 @@ def test_every_claim_tiny_then_one_claim_again(tmp_path):
     assert cli.main(["reproduce", *TINY, "--only", "basis", "--force", "--out", str(out)]) == 0
     assert (out / "runs" / "online-2m" / "metrics.npz").read_bytes() == before  # kept
     assert "**not run**" not in (out / "REPORT.md").read_text()
+
+
+def test_a_strip_whose_replay_differs_says_so(tiny, tmp_path, monkeypatch):
+    _no_training(monkeypatch)
+    run = tmp_path / "runs" / "online-2m"
+    shutil.copytree(tiny / "runs" / "online-2m", run)
+    arrays = dict(np.load(run / "metrics.npz"))
+    arrays["traj_linear"] = arrays["traj_linear"] + 1.0  # 1 mm off: the path differs, not the end
+    arrays["eval_qran_steps"] = arrays["eval_qran_steps"] + 3  # ends otherwise
+    np.savez(run / "metrics.npz", **arrays)
+    strips, note = reproduce.make_strips(report.load_run(run), tmp_path / "figures")
+    assert note == "" and {s.controller for s in strips if s.episode} == {"linear", "qran"}
+    for s in strips:
+        if s.episode is None:
+            continue
+        if s.controller == "linear":
+            assert s.path and "; the replay's x/y/theta differ from step 1" in s.text
+        else:
+            assert not s.path and "not drawn, the replay with the saved networks ends otherwise" \
+                in s.text and "(run: " in s.text
