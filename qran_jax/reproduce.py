@@ -482,7 +482,7 @@ def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip],
             if render.missing_nets(source, choice):  # nets are saved for every trajectory seed
                 lacking.append(report.NAMES.get(strip.controller, strip.controller))
                 continue
-            strip = _draw_strip(source, choice, strip, fig_dir)
+            strip = _draw_strip(source, choice, strip, fig_dir, run.meta.get("device_kind"))
         strips.append(strip)
     note = (f"Episode strips of {', '.join(dict.fromkeys(lacking))} not drawn: "
             f"`runs/{run.name}` has no saved networks (a run made before runs saved them, and "
@@ -493,7 +493,7 @@ def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip],
 
 
 def _draw_strip(source: render.Source, choice: render.Choice, strip: report.Strip,
-                fig_dir: Path) -> report.Strip:
+                fig_dir: Path, made_on: str | None = None) -> report.Strip:
     """``strip`` drawn from the replay of its episode with the saved networks, or with a line
     saying why not: the replay ends otherwise than the run's episode. A replay that ends as the
     run's but whose path differs by rounding (docs/render.md) is drawn, and the line says so."""
@@ -508,7 +508,8 @@ def _draw_strip(source: render.Source, choice: render.Choice, strip: report.Stri
                 bool(source.arrays[f"eval_{choice.controller}_success"][index]))
     if (episode.steps, episode.success) != recorded:
         return dataclasses.replace(strip, text=f"{where}: not drawn, the replay with the saved "
-                                   f"networks ends otherwise than the run ({checked.problems[0]})")
+                                   f"networks ends otherwise than the run ({checked.problems[0]})"
+                                   + _other_backend(made_on))
     fig_dir.mkdir(parents=True, exist_ok=True)
     path = fig_dir / f"{source.name}-strip-{strip.controller}-{strip.outcome}.png"
     render.write(episode, path, title=render.describe(source, choice, episode),
@@ -516,6 +517,18 @@ def _draw_strip(source: render.Source, choice: render.Choice, strip: report.Stri
     drift = f"; the replay's {checked.problems[0]}" if checked.problems else ""
     return dataclasses.replace(strip, path=f"{fig_dir.name}/{path.name}",
                                text=f"{where}, {render.outcome_text(episode)}{drift}")
+
+
+def _other_backend(made_on: str | None) -> str:
+    """Why a replay can end otherwise: the run was made on another kind of device, whose floats
+    differ from this one's ("" where it was this kind, or is not recorded)."""
+    import jax
+
+    here = jax.devices()[0].device_kind
+    if not made_on or made_on == here:
+        return ""
+    return (f"; the run was made on {made_on} and this replay on {here}, and a camera episode's "
+            "floats differ between backends")
 
 
 def _run_meta(run: report.RunData, claim: str, dyn: str) -> dict[str, Any]:
