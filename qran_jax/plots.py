@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Patch, Rectangle  # noqa: E402
 
 from qran_jax import calibration, report, stats  # noqa: E402
+from qran_jax.atomic import atomic_file  # noqa: E402
 
 POLICY_ARRAYS = ("policy_q_grid", "policy_grid_alpha_deg", "policy_grid_beta_deg",
                  "policy_agreement")
@@ -166,21 +166,15 @@ def policy_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, An
 
 
 def save(fig: Figure, path: str | os.PathLike) -> Path:
-    """Writes ``fig`` to ``path`` atomically (a temporary sibling, then ``os.replace``).
+    """Writes ``fig`` to ``path`` atomically (``atomic.atomic_file``).
 
     The format follows the suffix (png if none). Returns the path written.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fmt = path.suffix.lstrip(".") or "png"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format=fmt, dpi=110)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, format=fmt, dpi=110)
     return path
 
 

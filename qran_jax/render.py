@@ -43,6 +43,7 @@ import numpy as np
 
 from qran_jax import agent, engine, envs, plots, qlearning, ran, results
 from qran_jax import config as cfg_mod
+from qran_jax.atomic import atomic_file
 from qran_jax.envs import vision
 
 matplotlib.use("Agg")  # headless (plots sets it too); figures are never shown
@@ -1110,21 +1111,6 @@ def mujoco_images(handle: Any, episode: Episode, ts: Sequence[int]
 # Output.
 
 
-def _atomic(path: Path, write: Callable[[str], None]) -> None:
-    """Calls ``write(tmp)`` on a temporary sibling of ``path``, then renames it over ``path``."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~umask)  # a plain new file's mode, not mkstemp's 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_gif(images: Sequence[np.ndarray], path: Path, fps: float) -> None:
     """A palette GIF (one shared 255-colour palette, no dithering), looping, at ``fps``."""
     from PIL import Image
@@ -1141,7 +1127,8 @@ def write_gif(images: Sequence[np.ndarray], path: Path, fps: float) -> None:
         indexed[0].save(tmp, format="GIF", save_all=True, append_images=indexed[1:], loop=0,
                         duration=durations, optimize=False)
 
-    _atomic(path, save)
+    with atomic_file(path) as tmp:
+        save(tmp)
 
 
 def write_strip(images: Sequence[np.ndarray], path: Path) -> None:
@@ -1152,7 +1139,8 @@ def write_strip(images: Sequence[np.ndarray], path: Path) -> None:
     parts = [p for im in images for p in (im, gap)][:-1]
     strip = Image.fromarray(np.concatenate(parts, axis=0))
     strip = strip.quantize(colors=255, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
-    _atomic(path, lambda tmp: strip.save(tmp, format="PNG", optimize=True))
+    with atomic_file(path) as tmp:
+        strip.save(tmp, format="PNG", optimize=True)
 
 
 def write_mp4(images: Sequence[np.ndarray], path: Path, fps: float) -> None:
@@ -1173,7 +1161,8 @@ def write_mp4(images: Sequence[np.ndarray], path: Path, fps: float) -> None:
                 for im in images:
                     writer.append_data(np.pad(im, pad, constant_values=255))
 
-    _atomic(path, save)
+    with atomic_file(path) as tmp:
+        save(tmp)
 
 
 class Written(NamedTuple):
