@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import sys
 import time
 from collections.abc import Callable
@@ -27,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax import policy_probe, qlearning, ran, sharding
+from qran_jax import cpu_tuning, policy_probe, qlearning, ran, sharding
 from qran_jax.agent import (
     TRAJ_FIELDS,
     Agent,
@@ -76,7 +75,7 @@ def with_keys(setup: Setup) -> Setup:
                           root=jax.random.wrap_key_data(setup.root))
 
 
-@functools.partial(jax.jit, static_argnames=("n_episodes", "needs_sup"))
+@cpu_tuning.jit(static_argnames=("n_episodes", "needs_sup"))
 def init_batch(setups: Setup, n_episodes: int, needs_sup: bool) -> Agent:
     """``init_agent`` for every row of ``setups`` (raw keys)."""
     return jax.vmap(lambda s: init_agent(with_keys(s), n_episodes, needs_sup))(setups)
@@ -112,7 +111,7 @@ def reset_batch(setups: Setup, agents: Agent, pending: PendingReset) -> Agent:
     return jax.lax.cond(jnp.sum(pending.done) <= slots, some, every, agents)
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps", "n_episodes"), donate_argnames="agents")
+@cpu_tuning.jit(static_argnames=("n_steps", "n_episodes"), donate_argnames="agents")
 def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> Agent:
     """``n_steps`` of ``agent.train_step`` for every agent; ``agents`` is donated.
 
@@ -129,7 +128,7 @@ def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> 
     return jax.lax.scan(body, agents, None, length=n_steps)[0]
 
 
-@functools.partial(jax.jit, static_argnames=("n_poses", "names"))
+@cpu_tuning.jit(static_argnames=("n_poses", "names"))
 def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n_poses: int,
                names: tuple[str, ...]):
     """Greedy evaluation of controller ``names[index]`` for every agent from every shared pose.
@@ -164,21 +163,21 @@ def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n
     return carry.out, (jnp.moveaxis(traj, 0, 2), jnp.moveaxis(mask, 0, 2))
 
 
-@jax.jit
+@cpu_tuning.jit
 def outside_batch(setups: Setup, nets) -> jax.Array:
     """[rows] share of each agent's active neurons centred outside the input box."""
     return jax.vmap(lambda s, n: policy_probe.centres_outside_box(s.cond.ran, n, s.cond.q))(
         setups, nets)
 
 
-@functools.partial(jax.jit, static_argnames=("n_grid",))
+@cpu_tuning.jit(static_argnames=("n_grid",))
 def health_batch(setups: Setup, nets, health, n_grid: int) -> dict[str, jax.Array]:
     """``policy_probe.health`` of every row: [rows] measures and flags (``HEALTH_NAMES``)."""
     return jax.vmap(lambda s, n, h: policy_probe.health(s.cond.ran, n, s.cond.q, s.cond.env, h,
                                                         n_grid))(setups, nets, health)
 
 
-@functools.partial(jax.jit, static_argnames=("n_grid",))
+@cpu_tuning.jit(static_argnames=("n_grid",))
 def probe_batch(setups: Setup, nets, alpha_deg, beta_deg, mask, n_grid: int):
     """Q grid and greedy/prior agreement over visited states for every row.
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import importlib.util
 import math
 import os
@@ -41,7 +40,7 @@ import jax.numpy as jnp
 import matplotlib
 import numpy as np
 
-from qran_jax import agent, engine, envs, plots, qlearning, ran, results
+from qran_jax import agent, cpu_tuning, engine, envs, plots, qlearning, ran, results
 from qran_jax import config as cfg_mod
 from qran_jax.atomic import atomic_file
 from qran_jax.envs import vision
@@ -283,7 +282,7 @@ def _newest_beta(env: envs.EnvParams, state: envs.EnvState) -> jax.Array:
     return state.pending[-1][2] if env.latency_steps else state.obs[2]
 
 
-@functools.partial(jax.jit, static_argnames=("which", "t_max"))
+@cpu_tuning.jit(static_argnames=("which", "t_max"))
 def _replay_arrays(setup: agent.Setup, net: Any, prior_net: Any, pose_id: jax.Array,
                    which: str, t_max: int) -> tuple[dict, dict]:
     """``agent.evaluate``'s episode (record mode: a scan of ``t_max`` steps), keeping more.
@@ -614,7 +613,7 @@ def _inside(params: envs.EnvParams, uv: jax.Array) -> jax.Array:
     return jnp.all((uv >= 0) & (uv < size), axis=-1)
 
 
-@jax.jit
+@cpu_tuning.jit
 def _camera_views(params: envs.EnvParams, keys: jax.Array, cam_pos: jax.Array, cam_R: jax.Array,
                   prev_px: jax.Array, prev_beta: jax.Array) -> CameraViews:
     """``vision.sense_camera``'s steps for every frame, keeping the intermediate quantities."""

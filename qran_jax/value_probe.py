@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -30,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax import controllers, envs
+from qran_jax import controllers, cpu_tuning, envs
 from qran_jax.atomic import atomic_dir
 from qran_jax.controllers import ControllerParams
 from qran_jax.envs import EnvParams, EnvState
@@ -185,7 +184,7 @@ def branch_key(key: jax.Array, i: jax.Array, j: jax.Array) -> jax.Array:
     return jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(key, BRANCH), i), j)
 
 
-@partial(jax.jit, static_argnames=("actions", "n_trajectories", "states_per_trajectory"))
+@cpu_tuning.jit(static_argnames=("actions", "n_trajectories", "states_per_trajectory"))
 def _action_gaps(env_params: EnvParams, controller_params: ControllerParams,
                  actions: tuple[float, ...], gamma: jax.Array, key: jax.Array,
                  n_trajectories: int, states_per_trajectory: int) -> GapProbe:
