@@ -441,13 +441,13 @@ def _lms_step(config, state, x, err, phi, dphi_dmu):
     return weights, bias, state.centers + bounded_center_step(config, delta_mu, state.widths)
 
 
-def _write_neuron(state, slot, x, width, weight):
-    """Writes one neuron into ``slot`` of the padded buffers."""
-    return (
-        state.centers.at[slot].set(x),
-        state.widths.at[slot].set(width),
-        state.weights.at[slot].set(weight),
-    )
+def _write_neuron(insert, slot, buffers, values):
+    """The buffers with one neuron's ``values`` in row ``slot`` if ``insert`` (else unchanged).
+
+    A one-row write into each buffer, not a written copy selected against the buffer: XLA then
+    updates the row in place instead of copying every slot (a slot past the buffers is dropped).
+    """
+    return tuple(b.at[slot].set(jnp.where(insert, v, b[slot])) for b, v in zip(buffers, values))
 
 
 def advance(config: RANConfig, state: RANState, ticks: int | jax.Array = 1) -> RANState:
@@ -489,12 +489,13 @@ def update(
     insert, refused, slot, width, weight = _insertion(config, state, x, err, ell)
 
     weights_l, bias_l, centers_l = _lms_step(config, state, x, err, phi, dphi_dmu)
-    centers_i, widths_i, weights_i = _write_neuron(state, slot, x, width, weight)
+    # An insertion leaves the other neurons as they were (no LMS step, eqs. 6 and 9).
+    centers, widths, weights = _write_neuron(
+        insert, slot, (jnp.where(insert, state.centers, centers_l), state.widths,
+                       jnp.where(insert, state.weights, weights_l)), (x, width, weight))
     first = state.count == 0
     new = state._replace(
-        centers=jnp.where(insert, centers_i, centers_l),
-        widths=jnp.where(insert, widths_i, state.widths),
-        weights=jnp.where(insert, weights_i, weights_l),
+        centers=centers, widths=widths, weights=weights,
         bias=jnp.where(insert, jnp.where(first, state.bias + err, state.bias), bias_l),
         count=jnp.where(insert, jnp.minimum(state.count + 1, config.capacity), state.count),
         n_updates=state.n_updates + 1,
