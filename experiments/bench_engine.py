@@ -23,9 +23,11 @@ compiler and the buffers together), with its growth from before ``make_setups``.
 Beside it: ``experiments/baseline_numpy.py``, the same learner in sequential NumPy (MuJoCo C
 for mjx dynamics), batch 1, ideal sensing, and the vectorized NumPy learner (all agents as
 arrays, ``baseline_numpy.run_vectorized``) at the kinematic ideal batches, with as many steps per
-agent as the engine runs. Speedups = best engine agent-steps/s over the sequential baseline's of
-the same dynamics (camera rows compare with the ideal-sensing baseline) and over the vectorized
-learner's at the same batch (kinematic ideal rows).
+agent as the engine runs. ``--untuned`` adds every engine row again with ``qran_jax.cpu_tuning``
+off (``engine-untuned``), for the tuning's ratio in the same run. Speedups = best engine
+agent-steps/s over the sequential baseline's of the same dynamics (camera rows compare with the
+ideal-sensing baseline) and over the vectorized learner's at the same batch (kinematic ideal
+rows).
 
 Usage:
   python experiments/bench_engine.py --quick
@@ -36,6 +38,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import statistics
@@ -121,15 +124,20 @@ def _episodes(agents, batch: int, n_ep: int) -> dict:
 
 
 def run_child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int,
-              overrides: list[str]) -> dict:
-    """Runs ``child`` in a fresh interpreter (clean peak memory) and returns its row."""
+              overrides: list[str], tuned: bool = True) -> dict:
+    """Runs ``child`` in a fresh interpreter (clean peak memory) and returns its row; with
+    ``tuned`` False, with ``qran_jax.cpu_tuning`` off (the row's impl is "engine-untuned")."""
+    from qran_jax import cpu_tuning
+
     cmd = [sys.executable, __file__, "--_child", dynamics, sensing, str(batch), str(chunk_steps),
            str(chunks)] + [f"--set={s}" for s in overrides]
-    res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    env = {**os.environ, **({} if tuned else {cpu_tuning.ENV_VAR: "0"})}
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env)
     if res.returncode != 0:
         sys.stderr.write(res.stderr[-4000:])
         raise SystemExit(f"{dynamics}/{sensing} batch {batch} failed")
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    row = json.loads(res.stdout.strip().splitlines()[-1])
+    return row if tuned else dict(row, impl="engine-untuned")
 
 
 def _host_row(impl: str, dynamics: str, batch: int, steps: int, seconds: float, neurons: float,
@@ -173,7 +181,8 @@ def table(rows: list[dict]) -> str:
              "|" + "---|" * 11]
     for r in rows:
         r["speedup_vs_numpy_seq"] = ratio(r, seq.get(r["dynamics"]))
-        same = r["impl"] == "engine" and (r["dynamics"], r["sensing"]) == ("kinematic", "ideal")
+        same = r["impl"].startswith("engine") and (r["dynamics"], r["sensing"]) == (
+            "kinematic", "ideal")
         r["speedup_vs_numpy_vec"] = ratio(r, vec.get(r["batch"])) if same else None
         comp = "-" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
         lines.append(
@@ -207,6 +216,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="comma list of dynamics:sensing")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="config override (repeatable), as `qran run --set`")
+    p.add_argument("--untuned", action="store_true", help="also each engine row with "
+                   "qran_jax.cpu_tuning off (QRAN_CPU_TUNING=0): impl engine-untuned")
     p.add_argument("--_child", nargs=5, help=argparse.SUPPRESS)
     return p.parse_args(argv)
 
@@ -265,10 +276,11 @@ def main(argv: list[str] | None = None) -> None:
         rows.append(vectorized_row(batch, steps))
         print(f"  numpy-vec kinematic ideal  batch {batch:6d}: "
               f"{rows[-1]['agent_steps_per_s_best']:12,.0f} agent-steps/s", flush=True)
-    for dyn, sensing, batch, steps in configs:
-        rows.append(run_child(dyn, sensing, batch, steps, chunks, a.set))
+    for (dyn, sensing, batch, steps), tuned in itertools.product(
+            configs, (True, False) if a.untuned else (True,)):
+        rows.append(run_child(dyn, sensing, batch, steps, chunks, a.set, tuned))
         r = rows[-1]
-        print(f"  engine    {dyn:9s} {sensing:6s} batch {batch:6d}: "
+        print(f"  {r['impl']:9s} {dyn:9s} {sensing:6s} batch {batch:6d}: "
               f"{r['agent_steps_per_s_best']:12,.0f} agent-steps/s (best), compile "
               f"{r['compile_s']:.1f} s, peak {fmt_bytes(r['peak_mem_bytes'])}, frozen "
               f"{r['frozen_agents']}", flush=True)
