@@ -287,6 +287,25 @@ def test_working_slots():
     assert engine.working_slots(49, 64, 100) == 100
 
 
+@pytest.mark.slow  # ~30 s
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="cpu_tuning is for XLA:CPU")
+def test_growing_slots_are_bit_identical_in_float32():
+    """Buffers that start at 32 slots and double give every array of the run in full buffers of
+    256, in float32: without YNNPACK's fusions (``cpu_tuning``), whose sums rounded by length,
+    the padded slots' exact zeros change nothing. With them (QRAN_CPU_TUNING=0) the Q-RAN
+    arrays differ."""
+    sets = ["experiment.train_episodes=4", "ran.capacity=256", "ran.err_threshold=0.003",
+            "ran.d_min=0.005", "experiment.controllers=['linear', 'qran']"]
+    full = _all_arrays(engine.run(small_config(*sets, "experiment.start_capacity=0", seeds=8),
+                                  progress=False))
+    grown = _all_arrays(engine.run(small_config(*sets, "experiment.start_capacity=32", seeds=8),
+                                   progress=False))
+    assert full["train_neurons"].max() > 64  # the nets outgrew 32 and 64 slots
+    assert sorted(full) == sorted(grown)
+    for name in full:
+        np.testing.assert_array_equal(full[name], grown[name], err_msg=name)
+
+
 @pytest.mark.slow  # 45-75 s each; the unit suite's pinned run takes the every-agent path
 @pytest.mark.parametrize("sensing", ["ideal", "camera"])
 def test_reset_of_ended_episodes_only_is_exact(sensing, monkeypatch):
