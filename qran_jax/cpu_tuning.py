@@ -77,15 +77,19 @@ class TunedJit:
         self._fun, self._kwargs = fun, kwargs
 
     @functools.cached_property
-    def _jitted(self) -> Callable:
-        return jax.jit(self._fun, compiler_options=compiler_options(), **self._kwargs)
-
-    @functools.cached_property
     def _plain(self) -> Callable:
         return jax.jit(self._fun, **self._kwargs)
 
+    @functools.cached_property
+    def _jitted(self) -> Callable:
+        options = compiler_options()
+        return jax.jit(self._fun, compiler_options=options, **self._kwargs) if options else (
+            self._plain)
+
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        nested = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs)))
+        tracer = getattr(jax.core, "Tracer", ())
+        nested = compiler_options() is not None and any(
+            isinstance(x, tracer) for x in jax.tree.leaves((args, kwargs)))
         return (self._plain if nested else self._jitted)(*args, **kwargs)
 
     def lower(self, *args: Any, **kwargs: Any) -> Any:
