@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     hlo = engine.chunk_batch.lower(setups, agents, a.steps,
                                    program.experiment.train_episodes).compile().as_text()
     (a.out / "chunk_hlo.txt").write_text(hlo)
-    traces = sorted(trace_dir.rglob("*.trace.json.gz"))
+    traces = sorted(trace_dir.rglob("perfetto_trace.json.gz"))
     summary = kernel_summary(traces[-1], a.steps) if traces else dict(device_events=0)
     summary.update(device=device_info(), args={k: str(v) for k, v in vars(a).items()},
                    untraced_chunk_s=untraced, traced_chunk_s=traced,

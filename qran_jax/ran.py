@@ -447,7 +447,8 @@ def _write_neuron(insert, slot, buffers, values):
     A one-row write into each buffer, not a written copy selected against the buffer: XLA then
     updates the row in place instead of copying every slot (a slot past the buffers is dropped).
     """
-    return tuple(b.at[slot].set(jnp.where(insert, v, b[slot])) for b, v in zip(buffers, values, strict=True))
+    return tuple(b.at[slot].set(jnp.where(insert, v, b[slot]))
+                 for b, v in zip(buffers, values, strict=True))
 
 
 def advance(config: RANConfig, state: RANState, ticks: int | jax.Array = 1) -> RANState:
