@@ -24,7 +24,8 @@ Beside it: ``experiments/baseline_numpy.py``, the same learner in sequential Num
 for mjx dynamics), batch 1, ideal sensing, and the vectorized NumPy learner (all agents as
 arrays, ``baseline_numpy.run_vectorized``) at the kinematic ideal batches, with as many steps per
 agent as the engine runs. ``--untuned`` adds every engine row again with ``qran_jax.cpu_tuning``
-off (``engine-untuned``), for the tuning's ratio in the same run. Speedups = best engine
+off (``engine-untuned``), for the tuning's ratio in the same run; ``--native-isa`` adds them
+without ``qran_jax.cpu_target``'s AVX2 cap (``engine-native-isa``), for the cap's cost. Speedups = best engine
 agent-steps/s over the sequential baseline's of the same dynamics (camera rows compare with the
 ideal-sensing baseline) and over the vectorized learner's at the same batch (kinematic ideal
 rows).
@@ -123,21 +124,24 @@ def _episodes(agents, batch: int, n_ep: int) -> dict:
                 steps_per_agent=int(np.asarray(agents.steps)[:batch].max()))
 
 
-def run_child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int,
-              overrides: list[str], tuned: bool = True) -> dict:
-    """Runs ``child`` in a fresh interpreter (clean peak memory) and returns its row; with
-    ``tuned`` False, with ``qran_jax.cpu_tuning`` off (the row's impl is "engine-untuned")."""
-    from qran_jax import cpu_tuning
+# Engine rows again under other XLA:CPU settings: the impl name and the environment they add.
+VARIANTS = {"untuned": {"QRAN_CPU_TUNING": "0"}, "native-isa": {"QRAN_CPU_ISA": "native"}}
 
+
+def run_child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int,
+              overrides: list[str], variant: str = "") -> dict:
+    """Runs ``child`` in a fresh interpreter (clean peak memory) and returns its row; with a
+    ``variant`` of ``VARIANTS``, under its environment (the row's impl is "engine-<variant>":
+    untuned, ``qran_jax.cpu_tuning`` off; native-isa, ``qran_jax.cpu_target``'s AVX2 cap off)."""
     cmd = [sys.executable, __file__, "--_child", dynamics, sensing, str(batch), str(chunk_steps),
            str(chunks)] + [f"--set={s}" for s in overrides]
-    env = {**os.environ, **({} if tuned else {cpu_tuning.ENV_VAR: "0"})}
+    env = {**os.environ, **VARIANTS.get(variant, {})}
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env)
     if res.returncode != 0:
         sys.stderr.write(res.stderr[-4000:])
         raise SystemExit(f"{dynamics}/{sensing} batch {batch} failed")
     row = json.loads(res.stdout.strip().splitlines()[-1])
-    return row if tuned else dict(row, impl="engine-untuned")
+    return dict(row, impl=f"engine-{variant}") if variant else row
 
 
 def _host_row(impl: str, dynamics: str, batch: int, steps: int, seconds: float, neurons: float,
@@ -218,6 +222,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="config override (repeatable), as `qran run --set`")
     p.add_argument("--untuned", action="store_true", help="also each engine row with "
                    "qran_jax.cpu_tuning off (QRAN_CPU_TUNING=0): impl engine-untuned")
+    p.add_argument("--native-isa", action="store_true", help="also each engine row without the "
+                   "AVX2 cap of qran_jax.cpu_target (QRAN_CPU_ISA=native): impl engine-native-isa")
     p.add_argument("--_child", nargs=5, help=argparse.SUPPRESS)
     return p.parse_args(argv)
 
@@ -276,9 +282,9 @@ def main(argv: list[str] | None = None) -> None:
         rows.append(vectorized_row(batch, steps))
         print(f"  numpy-vec kinematic ideal  batch {batch:6d}: "
               f"{rows[-1]['agent_steps_per_s_best']:12,.0f} agent-steps/s", flush=True)
-    for (dyn, sensing, batch, steps), tuned in itertools.product(
-            configs, (True, False) if a.untuned else (True,)):
-        rows.append(run_child(dyn, sensing, batch, steps, chunks, a.set, tuned))
+    variants = [""] + ["untuned"] * a.untuned + ["native-isa"] * a.native_isa
+    for (dyn, sensing, batch, steps), variant in itertools.product(configs, variants):
+        rows.append(run_child(dyn, sensing, batch, steps, chunks, a.set, variant))
         r = rows[-1]
         print(f"  {r['impl']:9s} {dyn:9s} {sensing:6s} batch {batch:6d}: "
               f"{r['agent_steps_per_s_best']:12,.0f} agent-steps/s (best), compile "

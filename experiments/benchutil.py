@@ -14,8 +14,11 @@ if str(REPO) not in sys.path:
 
 
 def device_info() -> dict:
-    """Device, platform, versions and host load, for the JSON."""
+    """Device, platform, versions, the host CPU's ``cpu_target`` fingerprint and host load, for
+    the JSON."""
     import jax
+
+    from qran_jax import cpu_target
 
     dev = jax.devices()[0]
     cpu = platform.processor()
@@ -26,7 +29,8 @@ def device_info() -> dict:
     return dict(platform=dev.platform, device_kind=dev.device_kind,
                 device_count=jax.device_count(), jax_version=jax.__version__,
                 cpu_model=cpu, cpu_count=os.cpu_count(), python=platform.python_version(),
-                host=platform.node(), loadavg_1_5_15_at_start=list(os.getloadavg()))
+                host=platform.node(), cpu_target=cpu_target.fingerprint(),
+                loadavg_1_5_15_at_start=list(os.getloadavg()))
 
 
 def rss_bytes() -> int:

@@ -164,12 +164,17 @@ def versions() -> dict[str, str]:
 
     The device count is among them: it sets the padded batch size, and XLA's CPU code for a
     batch of another size can round differently (an agent's numbers are not always independent
-    of its batch; tests/test_engine.py checks small nets only).
+    of its batch; tests/test_engine.py checks small nets only). On the CPU backend the
+    ``cpu_target`` key is too: another instruction set or jaxlib rounds float32 sums otherwise
+    (README, "Reproducibility").
     """
-    from qran_jax import __version__
+    from qran_jax import __version__, cpu_target
 
-    return {"qran_jax": __version__, "jax": jax.__version__, "backend": jax.default_backend(),
-            "devices": str(jax.device_count())}
+    out = {"qran_jax": __version__, "jax": jax.__version__, "backend": jax.default_backend(),
+           "devices": str(jax.device_count())}
+    if out["backend"] == "cpu":
+        out["cpu"] = cpu_target.fingerprint()["key"]
+    return out
 
 
 class Saver:

@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from qran_jax import __version__, compile_cache
+from qran_jax import __version__, compile_cache, cpu_target
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -52,6 +52,7 @@ def _demo_ran(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     """Runs an experiment config and writes config.json, metrics.npz and summary.json."""
     import json
+    from pathlib import Path
 
     import jax
 
@@ -70,6 +71,12 @@ def _run(args: argparse.Namespace) -> int:
                          "(e.g. [experiment]; configs/quickstart.toml is an example)")
     config = cfg_mod.load(args.config, overrides)
     _warn_versions(args.config, raw.get("versions"))
+    _warn_host(args.config, raw.get("host"), (raw.get("versions") or {}).get("backend"))
+    if isinstance(raw.get("study"), dict):
+        print(f"qran: note: {_one_line(str(args.config))} is a study; `qran run` runs its base "
+              "sections alone and ignores [study] (`qran reproduce --only "
+              f"{_one_line(Path(args.config).stem)}` runs its parts)",
+              file=sys.stderr)
     out, saver = _checkpointing(args, config.to_dict())
     if out.exists() and not args.force:
         raise UsageError(f"output directory {out} exists; pass --force to replace it")
@@ -123,6 +130,21 @@ def _warn_versions(path: str, saved: object) -> None:
     if diff:
         print(f"qran: warning: {_one_line(str(path))} was written with {', '.join(diff)}; the "
               "rerun may not reproduce its numbers exactly", file=sys.stderr)
+
+
+def _warn_host(path: str, saved: object, saved_backend: object) -> None:
+    """One warning line on stderr if config.json's CPU run came from another ``cpu_target`` key
+    (another instruction set or jaxlib): its numbers then agree in distribution only."""
+    import jax
+
+    if not isinstance(saved, dict) or saved_backend != "cpu" or jax.default_backend() != "cpu":
+        return
+    now = cpu_target.fingerprint()
+    if saved.get("key") != now["key"]:
+        print(f"qran: warning: {_one_line(str(path))} was run on {_one_line(str(saved.get('cpu')))}"
+              f" ({_one_line(str(saved.get('key')))}) and this is {now['cpu']} ({now['key']}); "
+              "float32 runs are bit-identical only where these agree, so expect the numbers to "
+              "agree in distribution, not exactly (README, \"Reproducibility\")", file=sys.stderr)
 
 
 def _one_line(text: str) -> str:
@@ -296,8 +318,8 @@ def _parser() -> argparse.ArgumentParser:
 
     plot = sub.add_parser("plot", help="draw a figure of a finished run (RUN_DIR of `qran run`)")
     plot.add_argument("run_dir", metavar="RUN_DIR", help="output directory of `qran run`")
-    plot.add_argument("--figure", choices=FIGURES, required=True,
-                      help="learning: curves per episode; neurons: neurons and examples; "
+    plot.add_argument("--figure", choices=FIGURES, default="learning",
+                      help="(default learning) learning: curves per episode; neurons: neurons and examples; "
                       "trajectories: x, y of the evaluations; profiles: alpha, beta, v_rot and "
                       "chattering; policy: greedy action and Q difference over (alpha_hat, "
                       "beta_hat); sweep: success against each swept field")
@@ -393,6 +415,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from qran_jax.config import ConfigError
 
     try:
+        try:
+            cpu_target.apply()
+        except ValueError as err:  # a bad QRAN_CPU_ISA
+            raise UsageError(str(err)) from None
         return args.func(args)
     except (UsageError, ConfigError, FileNotFoundError, FileExistsError) as err:
         print(f"qran: error: {_one_line(str(err))}", file=sys.stderr)

@@ -124,8 +124,10 @@ SECTIONS: dict[str, type] = {
     "supervised_ran": ran.RANConfig,
 }
 SWEEPABLE = ("env", "ran", "qlearning", "controller", "supervised", "supervised_ran")
-# What `qran run` (versions) and `qran reproduce` (reproduce) add to config.json: not the config.
-IGNORED_TABLES = ("versions", "reproduce")
+# What `qran run` (versions, host) and `qran reproduce` (reproduce) add to config.json, and a
+# study file's parts (read by `qran reproduce`; `qran run` says it runs the base alone): not the
+# config.
+IGNORED_TABLES = ("versions", "reproduce", "host", "study")
 # Section defaults that differ from the dataclass defaults. The supervised controller maps
 # (alpha, beta) to v_rot, so its network has two inputs; the paper gives no parameters for it
 # (Table I is the Q-RAN's), so it uses those of an ordinary supervised RAN fit: a finer error
@@ -285,7 +287,7 @@ def _check_sweep(table: Mapping[str, Any], parts: Mapping[str, Any]
 
 
 def _check_tables(raw: Mapping[str, Any]) -> None:
-    """Every top-level key is a known section (or ``sweep``, ``versions``, ``reproduce``)
+    """Every top-level key is a known section (or ``sweep`` or one of ``IGNORED_TABLES``)
     holding a table."""
     if not isinstance(raw, Mapping):
         raise ConfigError(f"a config is a table of sections, not {type(raw).__name__}")
@@ -302,8 +304,8 @@ def _check_tables(raw: Mapping[str, Any]) -> None:
 def from_dict(raw: Mapping[str, Any]) -> Config:
     """Builds and validates a ``Config`` from a parsed TOML document or ``Config.to_dict()``.
 
-    The ``versions`` and ``reproduce`` tables (what ``qran run`` and ``qran reproduce`` add to
-    config.json) are ignored here; see ``saved_versions``.
+    The ``IGNORED_TABLES`` (what ``qran run`` and ``qran reproduce`` add to config.json, and a
+    study file's ``[study]``) are ignored here.
     """
     _check_tables(raw)
     env_table, profile = _with_profile(raw.get("env", {}))

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from qran_jax import stats
+from qran_jax import cpu_target, stats
 from qran_jax.calibration import PAPER_LINEAR, PAPER_RAN, PaperResult, clopper_pearson
 
 LEVEL = 0.95
@@ -1703,12 +1703,13 @@ def package_versions() -> dict[str, str | None]:
 
 
 def device_info() -> dict[str, Any]:
-    """The JAX device the runs used and the XLA flags."""
+    """The JAX device the runs used, the XLA flags and the host CPU (``cpu_target``)."""
     import jax
 
     dev = jax.devices()[0]
     return {"device_kind": dev.device_kind, "platform": dev.platform,
-            "device_count": jax.device_count(), "xla_flags": os.environ.get("XLA_FLAGS", "")}
+            "device_count": jax.device_count(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "cpu": cpu_target.fingerprint()}
 
 
 def seed_list(root_seed: int, seeds: int) -> str:
@@ -1847,6 +1848,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
             f"- device: {dev.get('device_kind', '?')} ({dev.get('platform', '?')}, "
             f"{dev.get('device_count', '?')} device(s)); XLA_FLAGS="
             f"`{dev.get('xla_flags', '') or '(unset)'}`",
+            "- host CPU: " + (cpu_target.describe(dev["cpu"]) if dev.get("cpu") else "not recorded")
+            + " (CPU runs are bit-identical only on the same instruction set and jaxlib)",
             f"- JAX persistent compilation cache: {provenance.get('compile_cache') or 'off'}",
             f"- wall time: {fmt(provenance.get('wall_s'), '.1f')} s for this invocation; "
             f"{fmt(sum(m.get('wall_s') or 0.0 for m in runs_meta), '.1f')} s for the runs "

@@ -532,12 +532,14 @@ def _other_backend(made_on: str | None) -> str:
 
 
 def _run_meta(run: report.RunData, claim: str, dyn: str) -> dict[str, Any]:
+    from qran_jax import config as cfg_mod
+
     m = run.meta
     return {
         "run": run.name, "claim": claim, "dynamics": m.get("dynamics", dyn),
         "profile": m.get("profile", (run.config.get("env") or {}).get("profile")),
         "config_hash": m.get("config_hash") or report.config_hash(
-            {k: v for k, v in run.config.items() if k not in ("versions", "reproduce")}),
+            {k: v for k, v in run.config.items() if k not in cfg_mod.IGNORED_TABLES}),
         "seeds": run.seeds, "root_seed": int(run.experiment.get("root_seed", 0)),
         "eval_poses": run.experiment.get("eval_poses"), "wall_s": m.get("wall_s"),
         "device_kind": m.get("device_kind", "?"),

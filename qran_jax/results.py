@@ -13,7 +13,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from qran_jax import stats
+from qran_jax import cpu_target, stats
 from qran_jax.agent import TRAJ_FIELDS
 from qran_jax.atomic import atomic_dir
 from qran_jax.engine import Results
@@ -140,7 +140,7 @@ def metrics_arrays(results: Results) -> dict[str, np.ndarray]:
     arrays["traj_fields"] = np.asarray(TRAJ_FIELDS)
     if results.probe:
         arrays.update(_probe_arrays(results.probe))
-    arrays.update(_net_arrays(results.nets))
+    arrays.update(net_arrays(results.nets))
     return arrays
 
 
@@ -154,7 +154,7 @@ def leaf_items(tree: Any) -> list[tuple[str, Any]]:
             for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]]
 
 
-def _net_arrays(nets: list[tuple[Any, Any]]) -> dict[str, np.ndarray]:
+def net_arrays(nets: list[tuple[Any, Any]]) -> dict[str, np.ndarray]:
     """``trajnet_q_<leaf>`` and ``trajnet_prior_<leaf>`` [C, T, ...]: the trajectory seeds'
     nets (``Results.nets``), one array per pytree leaf.
 
@@ -272,14 +272,18 @@ def console_table(summary: list[dict[str, Any]]) -> str:
 
 def write_run(out_dir: str | Path, config_dict: dict, results: Results, force: bool,
               extra: dict[str, Any] | None = None) -> list[dict[str, Any]]:
-    """Writes config.json, metrics.npz and summary.json into ``out_dir`` atomically.
+    """Writes config.json, metrics.npz and summary.json into ``out_dir`` atomically; both JSON
+    files record ``cpu_target.fingerprint()`` as ``host`` (config.json once, summary.json in every
+    condition).
 
     Raises:
       FileExistsError: ``out_dir`` exists and ``force`` is false.
     """
-    summary = summarize(results)
+    host = cpu_target.fingerprint()  # what the CPU's floats depend on (README, "Reproducibility")
+    summary = [dict(cond, host=host) for cond in summarize(results)]
     with atomic_dir(out_dir, force) as tmp:
-        (tmp / "config.json").write_text(json.dumps({**config_dict, **(extra or {})}, indent=2))
+        (tmp / "config.json").write_text(json.dumps({**config_dict, **(extra or {}), "host": host},
+                                                    indent=2))
         np.savez_compressed(tmp / "metrics.npz", **metrics_arrays(results))
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -2,6 +2,8 @@
 
 import pytest
 
+import qran_jax  # noqa: F401 (its XLA:CPU instruction-set cap must precede any JAX computation)
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _compile_cache_in_tmp(tmp_path_factory):

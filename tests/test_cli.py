@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qran_jax import __version__, cli
+from qran_jax import __version__, cli, cpu_target
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = str(ROOT / "configs" / "quickstart.toml")
@@ -113,6 +114,52 @@ def test_rerun_from_config_json_reproduces_the_run_and_warns_on_versions(tmp_pat
     for name in a.files:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
     assert json.loads((again / "config.json").read_text())["ran"] == saved["ran"]
+
+
+def test_rerun_on_another_cpu_codegen_warns_in_one_line(tmp_path, capsys):
+    first = tmp_path / "first"
+    assert cli.main(["run", QUICK, *TINY, "--out", str(first)]) == 0
+    saved = json.loads((first / "config.json").read_text())
+    summary = json.loads((first / "summary.json").read_text())
+    assert saved["host"] == summary[0]["host"] == cpu_target.fingerprint()
+    capsys.readouterr()
+    assert cli.main(["run", str(first / "config.json"), "--quiet", "--out",
+                     str(tmp_path / "same")]) == 0
+    assert capsys.readouterr().err == ""  # this host's own config.json: nothing to say
+    saved["host"] = dict(saved["host"], cpu="Another CPU", key="x86_64 AVX512, jaxlib 0.10.2")
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    assert cli.main(["run", str(tmp_path / "config.json"), "--quiet", "--out",
+                     str(tmp_path / "again")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("qran: warning: ") and "Another CPU" in err[0]
+    assert "in distribution" in err[0]
+
+
+def test_plot_draws_the_learning_figure_by_default(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli.main(["run", QUICK, *TINY, "--out", str(out)]) == 0
+    assert cli.main(["plot", str(out)]) == 0
+    assert (out / "figures" / "learning.png").stat().st_size > 1000
+
+
+def test_run_of_a_study_file_notes_that_it_ignores_the_study_table(tmp_path, capsys):
+    study = (ROOT / "configs" / "studies" / "readings.toml").read_text()
+    (tmp_path / "readings.toml").write_text(study)
+    out = tmp_path / "run"
+    assert cli.main(["run", str(tmp_path / "readings.toml"), *TINY, "--set",
+                     "env.sensing=ideal", "--out", str(out)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("qran: note: ")
+    assert "qran reproduce --only readings" in err[0]
+    assert "study" not in json.loads((out / "config.json").read_text())
+
+
+def test_bad_instruction_set_variable_is_one_line_and_status_2(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "qran_jax.cli", "run", QUICK], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, cpu_target.ENV_VAR: "avx9"})
+    assert proc.returncode == 2
+    _one_error(proc.stderr, "QRAN_CPU_ISA='avx9': allowed: native, SSE4_2")
 
 
 @pytest.mark.parametrize("sets, message", [

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import jax
@@ -13,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import agent, engine, envs
+from qran_jax import agent, cpu_target, engine, envs
 from qran_jax import config as C
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -167,7 +169,7 @@ def test_four_devices_equal_one_device():
     np.testing.assert_array_equal(np.asarray(single.eval["qran"].steps), sharded["eval_steps"])
 
 
-# A small run pinned on this CPU backend: refactors and performance work must leave every array
+# A small run pinned on the CPU backend: refactors and performance work must leave every array
 # unchanged. Camera sensing and the supervised controller are on, so the image pipeline, the
 # demonstration and the fit are pinned too. tests/data/pinned_run_float64.npz holds the run in
 # float64, written by commit e585607 (whose float32 arrays were those of 0f3a59e, before the
@@ -176,12 +178,24 @@ def test_four_devices_equal_one_device():
 # sums otherwise, while the float64 arrays stayed bit-identical to e585607's. Trajectories are
 # compared where their masks say the episode ran: one evaluation program for every controller
 # (eval_batch) leaves the steps after an episode's end empty.
+#
+# The floats depend on the program XLA:CPU writes, so on the jaxlib version and the instruction
+# set it compiles for (qran_jax.cpu_target: AVX2 on every x86-64 unless QRAN_CPU_ISA says
+# otherwise). tests/data/pinned_run.json names the cpu_target key each pin was written under;
+# a host of that key must match every array to the bit. A host of another key (another jaxlib,
+# an ARM CPU, another cap) still checks the outcomes that no instruction set tried has moved
+# (STABLE: SSE4.2, AVX, AVX2 and AVX-512 give the same), and warns that the rest went unchecked.
 PINNED = [
     "experiment.seeds=3", "experiment.train_episodes=3", "experiment.eval_poses=2",
     "experiment.chunk_steps=400", "experiment.trajectory_seeds=1",
     "experiment.controllers=['linear', 'ran', 'qran']", "env.sensing='camera'",
     "env.dynamics='kinematic'", "ran.capacity=64", "supervised.demo_steps=600",
 ]
+PIN_FILES = {"float32": "pinned_run.npz", "float64": "pinned_run_float64.npz"}
+# The linear controller's outcomes, and the training episodes' lengths and goals (the prior and
+# the seed's draws choose the behaviour, not the learner's floats).
+STABLE = ("eval_linear_success", "eval_linear_steps", "traj_linear_mask", "train_success",
+          "train_steps")
 
 
 def run_arrays(res: engine.Results) -> dict[str, np.ndarray]:
@@ -194,22 +208,67 @@ def run_arrays(res: engine.Results) -> dict[str, np.ndarray]:
     return arrays
 
 
-@pytest.mark.parametrize("dtype", ["float32", pytest.param("float64", marks=pytest.mark.slow)])
-def test_pinned_run_is_bit_identical(dtype):
-    name = "pinned_run.npz" if dtype == "float32" else "pinned_run_float64.npz"
-    pinned = np.load(ROOT / "tests" / "data" / name)
+def pinned_arrays(dtype: str) -> dict[str, np.ndarray]:
+    """The pinned run in ``dtype``, computed on this host."""
     sets = PINNED + [f"ran.dtype='{dtype}'", f"supervised_ran.dtype='{dtype}'"]
-    got = run_arrays(engine.run(C.load(ROOT / "configs" / "quickstart.toml", sets),
-                                progress=False))
-    assert sorted(got) == sorted(pinned.files)
-    assert pinned["train_steps"].min() > 50  # real episodes, not one-step failures
-    for name in pinned.files:
+    return run_arrays(engine.run(C.load(ROOT / "configs" / "quickstart.toml", sets),
+                                 progress=False))
+
+
+def pin_mismatches(got: dict[str, np.ndarray], pinned, names) -> list[str]:
+    """The ``names`` whose arrays differ from the pin's (trajectories where the mask is set)."""
+    bad = []
+    for name in names:
         a, b = got[name], pinned[name]
         if name.startswith("traj_") and not name.endswith("_mask"):
             # Rows after an episode's end are not part of the result (their masks are pinned).
             keep = pinned[f"{name}_mask"][..., None]
             a, b = np.where(keep, a, 0), np.where(keep, b, 0)
-        np.testing.assert_array_equal(a, b, err_msg=name)
+        if a.shape != b.shape or not np.array_equal(a, b):
+            bad.append(f"{name}: {np.sum(a != b) if a.shape == b.shape else 'shape'} differ")
+    return bad
+
+
+@pytest.mark.parametrize("dtype", ["float32", pytest.param("float64", marks=pytest.mark.slow)])
+def test_pinned_run_is_bit_identical(dtype):
+    pinned = np.load(ROOT / "tests" / "data" / PIN_FILES[dtype])
+    written = json.loads((ROOT / "tests" / "data" / "pinned_run.json").read_text())[
+        PIN_FILES[dtype]]
+    got = pinned_arrays(dtype)
+    assert sorted(got) == sorted(pinned.files)
+    assert pinned["train_steps"].min() > 50  # real episodes, not one-step failures
+    host = cpu_target.fingerprint()["key"]
+    names = pinned.files if host == written["key"] else STABLE
+    assert pin_mismatches(got, pinned, names) == []
+    if host != written["key"]:
+        warnings.warn(f"{PIN_FILES[dtype]} was written under '{written['key']}' and this host "
+                      f"is '{host}': only {', '.join(STABLE)} were compared", stacklevel=1)
+
+
+@pytest.mark.slow  # two pinned runs in subprocesses, about 60 s
+def test_stable_outcomes_hold_under_another_instruction_set():
+    """What a host of no pin's key checks is what another instruction set leaves alone, and
+    the full check would catch that instruction set's rounding (so the cap matters)."""
+    if not cpu_target.is_x86():
+        pytest.skip("XLA names instruction sets of x86-64 only")
+    code = textwrap.dedent("""
+        import json, sys
+        sys.path.insert(0, "tests")
+        import test_engine as T
+        from qran_jax import cpu_target
+        got = T.pinned_arrays("float32")
+        pinned = T.np.load("tests/data/pinned_run.npz")
+        print(json.dumps({"key": cpu_target.fingerprint()["key"],
+                          "stable": T.pin_mismatches(got, pinned, T.STABLE),
+                          "all": T.pin_mismatches(got, pinned, pinned.files)}))
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=600, cwd=ROOT, env={**os.environ, cpu_target.ENV_VAR: "SSE4_2"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert "SSE4_2" in out["key"]
+    assert out["stable"] == []
+    assert out["all"] != []  # SSE4.2's float32 sums round otherwise: the full pin sees it
 
 
 def test_program_groups_by_compile_structure():

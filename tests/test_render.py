@@ -236,7 +236,7 @@ def test_saved_nets_of_other_shapes_and_structures_round_trip():
     mlp = mlp_q.init(jax.random.key(1), 3, (4,), 2, "adam")
     nets = [(filled(q), filled(ran.init(ran.RANConfig(capacity=c, input_dim=2))))
             for q, c in ((joint, 4), (per_action, 8), (mlp, 4))]
-    arrays = results._net_arrays(nets)
+    arrays = results.net_arrays(nets)
     assert arrays["trajnet_q_centers"].shape == (3, 2, 3, 16, 3)  # the largest of each axis
     for c, (q, prior) in enumerate(nets):
         for t in range(2):

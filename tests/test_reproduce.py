@@ -115,7 +115,7 @@ def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
     config = json.loads((run / "config.json").read_text())
     meta = config["reproduce"]
     assert meta["claim"] == "online-2m" and meta["seeds"] == 2 and meta["profile"] == "plain"
-    stripped = {k: v for k, v in config.items() if k not in ("versions", "reproduce")}
+    stripped = {k: v for k, v in config.items() if k not in cfg_mod.IGNORED_TABLES}
     assert meta["config_hash"] == report.config_hash(stripped)
     assert meta["groups"] and meta["groups"][0]["agent_steps"] > 0
     assert meta["config_hash"][:16] in text and "root_seed 0: seeds 0..1" in text
