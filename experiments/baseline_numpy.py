@@ -1,10 +1,10 @@
 """NumPy baselines of the Q-RAN learner: sequential (one agent, float64) and vectorized (B agents).
 
-Written independently of ``qran_jax.ran`` / ``qran_jax.qlearning`` (only their default
+Written independently of ``qran_jax.learn.ran`` / ``qran_jax.learn.qlearning`` (only their default
 hyperparameters are read), as the baselines that ``experiments/bench_engine.py`` compares the
 compiled engine with. The sequential learner (``NumpyRAN``, ``train``):
 
-- Gaussian RAN of eqs. (6)-(11) in its canonical form (the defaults of ``qran_jax.ran``): basis
+- Gaussian RAN of eqs. (6)-(11) in its canonical form (the defaults of ``qran_jax.learn.ran``): basis
   ``exp(-r^2 / (rho sigma^2))``, first sample into the bias with width ``kappa d_max``, novelty
   insertion when ``|err| > epsilon`` and ``ell > d``, else LMS on weights, bias and centres (the
   gradient of 0.5 err^2), ``d = max(d_max e^{-n/tau}, d_min)`` ticking per update, constant eta,
@@ -75,7 +75,7 @@ class NumpyRAN:
     """A one-output Gaussian RAN with padded float64 buffers (canonical eqs. 6-11)."""
 
     def __init__(self, cfg):
-        """``cfg``: a ``qran_jax.ran.RANConfig`` (only its numbers are read)."""
+        """``cfg``: a ``qran_jax.learn.ran.RANConfig`` (only its numbers are read)."""
         self.cap, self.eta = cfg.capacity, cfg.eta0
         self.tau, self.d_min, self.d_max = cfg.tau, cfg.d_min, cfg.d_max
         self.thr, self.rho, self.kappa = cfg.err_threshold, cfg.rho, cfg.kappa
@@ -139,7 +139,7 @@ class VecRAN:
     """
 
     def __init__(self, cfg, batch: int, dtype: str = "float32", span: str = "active"):
-        """``cfg``: a ``qran_jax.ran.RANConfig`` (only its numbers are read)."""
+        """``cfg``: a ``qran_jax.learn.ran.RANConfig`` (only its numbers are read)."""
         if span not in SPANS:
             raise ValueError(f"VecRAN: span = {span!r}; need one of {SPANS}")
         self.dtype, self.span = np.dtype(dtype), span
@@ -332,7 +332,7 @@ def run_sequential(n_steps: int, env: NumpyDocking, net: NumpyRAN, draw: Draw, q
       env: the environment, batch 1.
       net: the Q-network, trained in place.
       draw: the exploration draws (``epsilon_draw``).
-      q_cfg: a ``qran_jax.qlearning.QConfig`` (actions and gamma are read).
+      q_cfg: a ``qran_jax.learn.qlearning.QConfig`` (actions and gamma are read).
       trace: a list to append one ``Step`` per step to, or None.
     """
     actions = np.asarray(q_cfg.actions, float)
@@ -358,10 +358,11 @@ def run_sequential(n_steps: int, env: NumpyDocking, net: NumpyRAN, draw: Draw, q
 
 def train(n_steps: int, seed: int, dynamics: str = "kinematic") -> Stats:
     """``n_steps`` agent steps of Q-RAN training (one agent, auto-reset), timed without setup."""
-    from qran_jax import envs, qlearning, ran
+    from qran_jax.learn import qlearning, ran
+    from qran_jax.tasks import docking
 
     q_cfg, net = qlearning.QConfig(), NumpyRAN(ran.RANConfig())
-    env = NumpyDocking(envs.EnvParams(dynamics=dynamics), 1, seed, dynamics)
+    env = NumpyDocking(docking.EnvParams(dynamics=dynamics), 1, seed, dynamics)
     draw = epsilon_draw(np.random.default_rng(seed + 1), q_cfg.epsilon0, len(q_cfg.actions))
     return run_sequential(n_steps, env, net, draw, q_cfg)
 
@@ -381,7 +382,7 @@ def run_batch(n_steps: int, env: NumpyDocking, net: VecRAN, explore: Explore, q_
       env: the environment, batch B.
       net: the B Q-networks, trained in place.
       explore: the exploration draws (``epsilon_explore``).
-      q_cfg: a ``qran_jax.qlearning.QConfig`` (actions and gamma are read).
+      q_cfg: a ``qran_jax.learn.qlearning.QConfig`` (actions and gamma are read).
       trace: a list to append one ``Step`` per step to, or None.
     """
     actions = np.asarray(q_cfg.actions, float)
@@ -414,10 +415,11 @@ def train_vectorized(batch: int, n_steps: int, seed: int, dtype: str = "float32"
     One Generator (``seed``) draws every start pose, another (``seed + 1``) every exploration
     draw, each for all agents at once.
     """
-    from qran_jax import envs, qlearning, ran
+    from qran_jax.learn import qlearning, ran
+    from qran_jax.tasks import docking
 
     q_cfg, net = qlearning.QConfig(), VecRAN(ran.RANConfig(), batch, dtype, span)
-    env = NumpyDocking(envs.EnvParams(), batch, seed)
+    env = NumpyDocking(docking.EnvParams(), batch, seed)
     explore = epsilon_explore(np.random.default_rng(seed + 1), q_cfg.epsilon0,
                               len(q_cfg.actions), batch)
     return run_batch(n_steps, env, net, explore, q_cfg)
@@ -447,13 +449,13 @@ def run_vectorized(batch: int, steps: int, seed: int = 0, dtype: str = "float32"
 
 
 def crosscheck_ran(n: int = 150, seed: int = 0) -> dict:
-    """Feeds one random stream to ``NumpyRAN`` and to ``qran_jax.ran.fit``; compares per sample.
+    """Feeds one random stream to ``NumpyRAN`` and to ``qran_jax.learn.ran.fit``; compares per sample.
 
     Table I's eta0 = 0.3 makes the LMS chaotic on such a stream (float64 against float64, the
     round-off difference grows ~10x per 25 samples), so the stream is short. Returns the
     neuron counts, whether every insertion decision agreed, and the max |error difference|.
     """
-    from qran_jax import ran
+    from qran_jax.learn import ran
 
     cfg = ran.RANConfig()
     rng = np.random.default_rng(seed)
@@ -525,7 +527,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     n = a.steps or (1000 if a.quick else 5000)
     check = crosscheck_ran()
-    print(f"RAN cross-check vs qran_jax.ran.fit: {check}")
+    print(f"RAN cross-check vs qran_jax.learn.ran.fit: {check}")
     rows = []
     for dyn in a.dynamics.split(","):
         s = train(n, a.seed, dyn)

@@ -23,12 +23,12 @@ compiler and the buffers together), with its growth from before ``make_setups``.
 Beside it: ``experiments/baseline_numpy.py``, the same learner in sequential NumPy (MuJoCo C
 for mjx dynamics), batch 1, ideal sensing, and the vectorized NumPy learner (all agents as
 arrays, ``baseline_numpy.run_vectorized``) at the kinematic ideal batches, with as many steps per
-agent as the engine runs. ``--untuned`` adds every engine row again with ``qran_jax.cpu_tuning``
-off (``engine-untuned``), for the tuning's ratio in the same run; ``--native-isa`` adds them
-without ``qran_jax.cpu_target``'s AVX2 cap (``engine-native-isa``), for the cap's cost. Speedups = best engine
-agent-steps/s over the sequential baseline's of the same dynamics (camera rows compare with the
-ideal-sensing baseline) and over the vectorized learner's at the same batch (kinematic ideal
-rows).
+agent as the engine runs. ``--untuned`` adds every engine row again with
+``qran_jax.run.cpu_tuning`` off (``engine-untuned``), for the tuning's ratio in the same run;
+``--native-isa`` adds them without ``qran_jax.run.cpu_target``'s AVX2 cap
+(``engine-native-isa``), for the cap's cost. Speedups = best engine agent-steps/s over the
+sequential baseline's of the same dynamics (camera rows compare with the ideal-sensing
+baseline) and over the vectorized learner's at the same batch (kinematic ideal rows).
 
 Usage:
   python experiments/bench_engine.py --quick
@@ -59,7 +59,7 @@ def build_agents(dynamics: str, sensing: str, batch: int, n_ep: int, overrides: 
     """(setups, agents) for ``batch`` agents of the quickstart config, on device."""
     import jax
 
-    from qran_jax import config, engine
+    from qran_jax.run import config, engine
 
     sets = [f"env.dynamics={dynamics}", f"env.sensing={sensing}", f"experiment.seeds={batch}",
             f"experiment.train_episodes={n_ep}", *overrides]
@@ -74,7 +74,7 @@ def child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int
     """Measures one configuration in this process (see the module docstring)."""
     import jax
 
-    from qran_jax import engine
+    from qran_jax.run import engine
 
     dev = jax.devices()[0]
     stats = dev.memory_stats() if hasattr(dev, "memory_stats") else None
@@ -132,7 +132,7 @@ def run_child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks:
               overrides: list[str], variant: str = "") -> dict:
     """Runs ``child`` in a fresh interpreter (clean peak memory) and returns its row; with a
     ``variant`` of ``VARIANTS``, under its environment (the row's impl is "engine-<variant>":
-    untuned, ``qran_jax.cpu_tuning`` off; native-isa, ``qran_jax.cpu_target``'s AVX2 cap off)."""
+    untuned, ``qran_jax.run.cpu_tuning`` off; native-isa, ``qran_jax.run.cpu_target``'s AVX2 cap off)."""
     cmd = [sys.executable, __file__, "--_child", dynamics, sensing, str(batch), str(chunk_steps),
            str(chunks)] + [f"--set={s}" for s in overrides]
     env = {**os.environ, **VARIANTS.get(variant, {})}
@@ -221,9 +221,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="config override (repeatable), as `qran run --set`")
     p.add_argument("--untuned", action="store_true", help="also each engine row with "
-                   "qran_jax.cpu_tuning off (QRAN_CPU_TUNING=0): impl engine-untuned")
+                   "qran_jax.run.cpu_tuning off (QRAN_CPU_TUNING=0): impl engine-untuned")
     p.add_argument("--native-isa", action="store_true", help="also each engine row without the "
-                   "AVX2 cap of qran_jax.cpu_target (QRAN_CPU_ISA=native): impl engine-native-isa")
+                   "AVX2 cap of qran_jax.run.cpu_target (QRAN_CPU_ISA=native): impl engine-native-isa")
     p.add_argument("--_child", nargs=5, help=argparse.SUPPRESS)
     return p.parse_args(argv)
 

@@ -1,6 +1,6 @@
 """Benchmark of the docking environment: environment steps per second.
 
-The JAX environment (``qran_jax.envs``) runs as one jitted ``lax.scan`` of ``steps`` steps of
+The JAX environment (``qran_jax.tasks.docking``) runs as one jitted ``lax.scan`` of ``steps`` steps of
 ``jax.vmap(auto_reset_step)`` over a batch, driven by the linear controller of eq. (15)
 (continuous v_rot). Beside it, two sequential baselines written here:
 
@@ -8,7 +8,7 @@ The JAX environment (``qran_jax.envs``) runs as one jitted ``lax.scan`` of ``ste
   limited head, ideal sensing, the task rules and auto-reset), run as a Python loop at batch 1 and
   also vectorized over the batch (``numpy-vec``);
 - ``mujoco-c``: the same NumPy task on top of the MuJoCo C model of the MJX scene (``mj_step`` of
-  ``qran_jax.envs.mjx_dynamics``: same XML, same control period, 10 physics substeps), batch 1,
+  ``qran_jax.tasks.docking.mjx_dynamics``: same XML, same control period, 10 physics substeps), batch 1,
   plus ``mj_step`` alone (the physics without sensing or task rules).
 
 ``NumpyDocking`` is also the environment of ``experiments/baseline_numpy.py``. Times exclude
@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchutil import REPO, device_info  # noqa: E402
 
 DEFAULT_OUT = REPO / "experiments" / "results" / "bench_envs.json"
-K_ALPHA, K_BETA = 0.25, 0.35  # eq. (15), as qran_jax.controllers.ControllerParams
+K_ALPHA, K_BETA = 0.25, 0.35  # eq. (15), as qran_jax.tasks.docking.controllers.ControllerParams
 
 
 # ----------------------------------------------------------------------------------------------
@@ -139,7 +139,7 @@ class MujocoC:
     """The MJX scene in MuJoCo C (float64), one ``MjData`` per robot, stepped in a Python loop."""
 
     def __init__(self, c: Constants, batch: int):
-        from qran_jax.envs import mjx_dynamics as md
+        from qran_jax.tasks.docking import mjx_dynamics as md
 
         self.md, self.model = md, md.load_mj_model(c.dt)
         self.cam_id = md.camera_id()
@@ -288,10 +288,11 @@ def jax_row(dynamics: str, sensing: str, batch: int, steps: int, repeats: int,
     """The JAX env as a jitted scan of ``steps`` steps of ``vmap(auto_reset_step)``."""
     import jax
 
-    from qran_jax import controllers, envs
+    from qran_jax.tasks import docking
+    from qran_jax.tasks.docking import controllers
 
-    params = envs.EnvParams(dynamics=dynamics, sensing=sensing)
-    one = lambda k, s, o: envs.auto_reset_step(k, s, controllers.linear(o), params)  # noqa: E731
+    params = docking.EnvParams(dynamics=dynamics, sensing=sensing)
+    one = lambda k, s, o: docking.auto_reset_step(k, s, controllers.linear(o), params)  # noqa: E731
 
     def rollout(key, state, obs):
         def body(carry, k):
@@ -299,7 +300,7 @@ def jax_row(dynamics: str, sensing: str, batch: int, steps: int, repeats: int,
             return (state, obs), None
         return jax.lax.scan(body, (state, obs), jax.random.split(key, steps))[0]
 
-    obs, state = jax.jit(jax.vmap(lambda k: envs.reset(k, params)))(
+    obs, state = jax.jit(jax.vmap(lambda k: docking.reset(k, params)))(
         jax.random.split(jax.random.key(0), batch))
     key = jax.random.key(1)
     t0 = time.perf_counter()
@@ -313,9 +314,9 @@ def jax_row(dynamics: str, sensing: str, batch: int, steps: int, repeats: int,
 def numpy_row(impl: str, dynamics: str, batch: int, steps: int, repeats: int,
               max_seconds: float) -> dict:
     """A Python loop of ``NumpyDocking.step`` (batch 1: sequential; B > 1: vectorized)."""
-    from qran_jax import envs
+    from qran_jax.tasks import docking
 
-    env = NumpyDocking(envs.EnvParams(), batch, seed=0, dynamics=dynamics)
+    env = NumpyDocking(docking.EnvParams(), batch, seed=0, dynamics=dynamics)
 
     def loop():
         for _ in range(steps):
@@ -326,7 +327,7 @@ def numpy_row(impl: str, dynamics: str, batch: int, steps: int, repeats: int,
 
 def mj_step_row(steps: int, repeats: int, max_seconds: float) -> dict:
     """``mjx_dynamics.mj_step`` alone, fixed command: the physics without sensing or rules."""
-    from qran_jax.envs import mjx_dynamics as md
+    from qran_jax.tasks.docking import mjx_dynamics as md
 
     model = md.load_mj_model(0.1)
     data = md.mj_init(model, np.array([-2.3, 0.0, 0.0, 0.0, 0.5]))
@@ -360,12 +361,12 @@ def crosscheck(dynamics: str = "kinematic", steps: int = 1000) -> tuple[float, i
     """
     import jax.numpy as jnp
 
-    from qran_jax import envs
+    from qran_jax.tasks import docking
 
-    params = envs.EnvParams(dynamics=dynamics)
+    params = docking.EnvParams(dynamics=dynamics)
     env = NumpyDocking(params, 1, seed=3, dynamics=dynamics)
     q = env.dyn.pose()[0]
-    obs_j, state = envs.reset_to(jnp.array([q[0], q[1], np.rad2deg(q[2])]), params)
+    obs_j, state = docking.reset_to(jnp.array([q[0], q[1], np.rad2deg(q[2])]), params)
     worst = float(np.abs(np.asarray(obs_j) - env.obs[0]).max())
     step = jax_jit_step(params)
     for n in range(1, steps + 1):  # noqa: B007 (n is returned)
@@ -379,12 +380,12 @@ def crosscheck(dynamics: str = "kinematic", steps: int = 1000) -> tuple[float, i
 
 
 def jax_jit_step(params):
-    """A jitted single-robot ``envs.step`` returning (obs, state, reward, terminated, truncated)."""
+    """A jitted single-robot ``docking.step`` returning (obs, state, reward, terminated, truncated)."""
     import jax
 
-    from qran_jax import envs
+    from qran_jax.tasks import docking
 
-    return jax.jit(lambda s, v: envs.step(jax.random.key(0), s, v, params)[:5])
+    return jax.jit(lambda s, v: docking.step(jax.random.key(0), s, v, params)[:5])
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Benchmark of ``qran_jax.ran.update``: updates per second and peak memory.
+"""Benchmark of ``qran_jax.learn.ran.update``: updates per second and peak memory.
 
 For every (capacity, batch) pair the update loop is one jitted ``lax.scan`` over a stream of
 samples; batch 1 is a single network, batch B > 1 is ``vmap`` over B independent networks (each
@@ -49,7 +49,7 @@ def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: fl
     import numpy as np
 
     sys.path.insert(0, str(REPO))
-    from qran_jax import ran
+    from qran_jax.learn import ran
 
     dev = jax.devices()[0]
     stats = dev.memory_stats() if hasattr(dev, "memory_stats") else None

@@ -51,7 +51,7 @@ def measure(dynamics: str, sensing: str, seeds: int, capacity: int, start: int,
     import jax
     import numpy as np
 
-    from qran_jax import config, engine
+    from qran_jax.run import config, engine
 
     sets = [f"env.dynamics='{dynamics}'", f"env.sensing='{sensing}'", f"experiment.seeds={seeds}",
             f"experiment.train_episodes={episodes}", f"ran.capacity={capacity}",

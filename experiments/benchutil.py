@@ -18,7 +18,7 @@ def device_info() -> dict:
     the JSON."""
     import jax
 
-    from qran_jax import cpu_target
+    from qran_jax.run import cpu_target
 
     dev = jax.devices()[0]
     cpu = platform.processor()

@@ -3,7 +3,7 @@
 Runs a calibration config (its ``[sweep]`` has ``"env.start_distance_m" = [2.0, 4.0]`` and any
 ``env.*`` axes; ``experiment.train_episodes = 0``, ``experiment.controllers = ["linear"]``) with
 ``engine.run``, pairs each grid point's 2 m and 4 m conditions, scores them by
-``qran_jax.calibration.RULE``, prints the top 10 rows and writes DIR atomically (a temporary
+``qran_jax.study.calibration.RULE``, prints the top 10 rows and writes DIR atomically (a temporary
 sibling directory renamed into place): ``calibration.json``, ``calibration.md`` and
 ``figures/<field>.png`` (one per swept field other than the distance). See docs/calibration.md.
 
@@ -32,8 +32,8 @@ from typing import Any
 
 import benchutil  # noqa: F401  (puts the repository on sys.path)
 
-from qran_jax import calibration as cal
-from qran_jax.atomic import atomic_dir
+from qran_jax.run.atomic import atomic_dir
+from qran_jax.study import calibration as cal
 
 DEFAULT_SEEDS, DEFAULT_POSES = 16, 64
 TOP = 10
@@ -147,7 +147,7 @@ def render_figure(payload: Mapping[str, Any], field: str, path: Path) -> None:
 def write_outputs(out: Path, payload: Mapping[str, Any], force: bool,
                   replace_self: bool = False) -> list[str]:
     """Writes calibration.json, calibration.md and figures/*.png into ``out`` atomically."""
-    from qran_jax.results import json_safe
+    from qran_jax.run.results import json_safe
 
     names = ["calibration.json", "calibration.md"]
     with atomic_dir(out, force or replace_self) as tmp:
@@ -165,8 +165,8 @@ def calibrate(args: argparse.Namespace) -> int:
     """Runs the calibration grid and writes its outputs."""
     import jax
 
-    from qran_jax import config as cfg_mod
-    from qran_jax import engine, results
+    from qran_jax.run import config as cfg_mod
+    from qran_jax.run import engine, results
 
     overrides = [f"experiment.seeds={args.seeds}", f"experiment.eval_poses={args.poses}",
                  *(args.set or [])]
@@ -241,7 +241,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
-    from qran_jax.config import ConfigError
+    from qran_jax.run.config import ConfigError
 
     try:
         if args.from_dir:

@@ -31,7 +31,7 @@ import json, sys
 sys.path.insert(0, "tests")
 import numpy as np
 import test_engine as T
-from qran_jax import cpu_target
+from qran_jax.run import cpu_target
 dtype = sys.argv[1]
 got = T.pinned_arrays(dtype)
 pinned = np.load(f"tests/data/{T.PIN_FILES[dtype]}")
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--dtypes", default="float32", help="float32 and/or float64")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON output path")
     a = p.parse_args(argv)
-    from qran_jax import cpu_target
+    from qran_jax.run import cpu_target
 
     print(f"host: {cpu_target.describe(cpu_target.fingerprint())}, {os.cpu_count()} CPUs",
           flush=True)

@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import jax
 
-    from qran_jax import config, engine
+    from qran_jax.run import config, engine
 
     sets = [f"env.dynamics='{a.dynamics}'", f"env.sensing='{a.sensing}'",
             f"experiment.seeds={a.seeds}", f"ran.capacity={a.slots}",

@@ -22,8 +22,9 @@ from pathlib import Path
 
 from benchutil import REPO, device_info
 
-from qran_jax import calibration, config, engine, results, value_probe
-from qran_jax.atomic import atomic_dir
+from qran_jax.run import config, engine, results
+from qran_jax.run.atomic import atomic_dir
+from qran_jax.study import calibration, value_probe
 
 CONFIG = REPO / "configs" / "quickstart.toml"
 JOBS = {  # name -> (start distance m, overrides)

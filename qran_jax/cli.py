@@ -10,12 +10,13 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from qran_jax import __version__, compile_cache, cpu_target
+from qran_jax import __version__
+from qran_jax.run import compile_cache, cpu_target
 
 if TYPE_CHECKING:
     from pathlib import Path
 
-    from qran_jax.checkpoint import Saver
+    from qran_jax.run.checkpoint import Saver
 
 
 class UsageError(Exception):
@@ -27,7 +28,7 @@ def _demo_ran(args: argparse.Namespace) -> int:
     import jax
     import numpy as np
 
-    from qran_jax import ran
+    from qran_jax.learn import ran
 
     config = ran.RANConfig(
         capacity=256, input_dim=1, eta0=0.05, tau=args.samples / 4, d_max=0.5, d_min=0.02,
@@ -56,8 +57,8 @@ def _run(args: argparse.Namespace) -> int:
 
     import jax
 
-    from qran_jax import config as cfg_mod
-    from qran_jax import engine, results, sharding
+    from qran_jax.run import config as cfg_mod
+    from qran_jax.run import engine, results, sharding
 
     sharding.maybe_initialize_distributed()
     compile_cache.from_args(args)
@@ -99,7 +100,7 @@ def _checkpointing(args: argparse.Namespace, config_dict: dict) -> tuple[Path, S
     import shutil
     from pathlib import Path
 
-    from qran_jax import checkpoint
+    from qran_jax.run import checkpoint
 
     if args.checkpoint_every < 0:
         raise UsageError(f"--checkpoint-every {args.checkpoint_every}: allowed: 0 (none) or more")
@@ -173,7 +174,7 @@ def _plot(args: argparse.Namespace) -> int:
     """Draws a figure of a finished run from RUN_DIR/metrics.npz and RUN_DIR/config.json."""
     from pathlib import Path
 
-    from qran_jax import plots
+    from qran_jax.viz import plots
 
     run_dir = Path(args.run_dir)
     try:
@@ -202,8 +203,8 @@ def _probe(args: argparse.Namespace) -> int:
 
     import jax
 
-    from qran_jax import config as cfg_mod
-    from qran_jax import value_probe
+    from qran_jax.run import config as cfg_mod
+    from qran_jax.study import value_probe
 
     for flag, value in (("--trajectories", args.trajectories),
                         ("--states-per-trajectory", args.states_per_trajectory)):
@@ -238,7 +239,7 @@ def _render(args: argparse.Namespace) -> int:
     """Replays one evaluation episode and writes it as an animation (docs/render.md)."""
     import time
 
-    from qran_jax import render
+    from qran_jax.viz import render
 
     if args.every is not None and args.every < 1:
         raise UsageError(f"--every {args.every}: allowed: 1 or more steps between frames")
@@ -412,7 +413,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    from qran_jax.config import ConfigError
+    from qran_jax.run.config import ConfigError
 
     try:
         try:

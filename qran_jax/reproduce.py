@@ -37,10 +37,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from qran_jax import compile_cache, report
+from qran_jax.run import compile_cache
+from qran_jax.study import report
 
 if TYPE_CHECKING:
-    from qran_jax import render
+    from qran_jax.viz import render
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
@@ -96,7 +97,7 @@ def parse_studies(only: str | None) -> list[str]:
 
 def check_profile(profile: str | None) -> None:
     """Raises ReproduceError unless ``profile`` (if given) is a simulation profile."""
-    from qran_jax.envs.profiles import PROFILES
+    from qran_jax.tasks.docking.profiles import PROFILES
 
     if profile is not None and profile not in PROFILES:
         raise ReproduceError(f"--profile {profile!r} is not a simulation profile; allowed: "
@@ -126,7 +127,7 @@ class Experiment:
     @property
     def cost(self) -> float:
         """A relative cost for the ETA: agents x (training + evaluation episodes) x distance."""
-        from qran_jax import config as cfg_mod
+        from qran_jax.run import config as cfg_mod
 
         exp, env = self.config.experiment, self.config.env
         n_cond = len(cfg_mod.conditions(self.config))
@@ -156,7 +157,7 @@ def plan(claims: Sequence[str], dynamics: str, profile: str | None, seeds: int |
     Raises:
       ConfigError: a config or an override is invalid.
     """
-    from qran_jax import config as cfg_mod
+    from qran_jax.run import config as cfg_mod
 
     both = dynamics == "both"
     out = []
@@ -185,7 +186,7 @@ def read_study(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     Raises:
       ConfigError: the file or its ``[study]`` table is malformed.
     """
-    from qran_jax import config as cfg_mod
+    from qran_jax.run import config as cfg_mod
 
     raw = dict(cfg_mod.read(path))
     study = raw.pop("study", None)
@@ -256,7 +257,7 @@ def plan_studies(studies: Sequence[str], dynamics: str, profile: str | None, see
     Raises:
       ConfigError: a study file, a part or an override is invalid.
     """
-    from qran_jax import config as cfg_mod
+    from qran_jax.run import config as cfg_mod
 
     both = dynamics == "both"
     out = []
@@ -284,7 +285,7 @@ def plan_studies(studies: Sequence[str], dynamics: str, profile: str | None, see
 
 def run_experiment(exp: Experiment, verbose: bool = False):
     """``_run_experiment`` inside the program's precision (``Program.run`` does the same)."""
-    from qran_jax import engine
+    from qran_jax.run import engine
 
     program = engine.build(exp.config)
     precision = getattr(program, "precision", None)
@@ -303,7 +304,7 @@ def _run_experiment(program, exp: Experiment, verbose: bool = False):
       ``agent_steps``, ``chunk_s`` (wall time of each compiled chunk after the first) and
       ``steady_s_per_step`` (their sum over the agent steps they ran).
     """
-    from qran_jax import engine
+    from qran_jax.run import engine
 
     ex = program.experiment
     bar = engine.Progress(exp.name, program.n_agents * ex.train_episodes) if verbose else None
@@ -354,7 +355,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
     """Runs and writes every experiment, one progress line each; returns divergence lines."""
     import jax
 
-    from qran_jax import results as results_mod
+    from qran_jax.run import results as results_mod
 
     device = report.device_info()
     total = sum(e.cost for e in experiments)
@@ -397,7 +398,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
 # Figures of each claim: (figure kind, keyword arguments), drawn by ``make_figures``.
 def _figures_of(claim: str, run: report.RunData, runs: dict[str, report.RunData | None]
                 ) -> list[tuple[str, Any]]:
-    from qran_jax import plots
+    from qran_jax.viz import plots
 
     a, cfg, name = run.arrays, run.config, run.name
     series = plots.learning_series(name, a, cfg)
@@ -444,7 +445,7 @@ def make_figures(claim: str, run: report.RunData, runs: dict[str, report.RunData
                  fig_dir: Path) -> list[str]:
     """Draws and saves a claim's figures into ``fig_dir``; returns their paths relative to its
     parent (as REPORT.md links them)."""
-    from qran_jax import plots
+    from qran_jax.viz import plots
 
     paths = []
     for kind, draw in _figures_of(claim, run, runs):
@@ -467,8 +468,8 @@ def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip],
       (the strips, paths relative to ``fig_dir``'s parent; a one-line note naming the
       controllers left out, "" if none).
     """
-    from qran_jax import render
-    from qran_jax.config import ConfigError
+    from qran_jax.run.config import ConfigError
+    from qran_jax.viz import render
 
     try:
         source = render.load_source(run.path)
@@ -497,7 +498,7 @@ def _draw_strip(source: render.Source, choice: render.Choice, strip: report.Stri
     """``strip`` drawn from the replay of its episode with the saved networks, or with a line
     saying why not: the replay ends otherwise than the run's episode. A replay that ends as the
     run's but whose path differs by rounding (docs/render.md) is drawn, and the line says so."""
-    from qran_jax import render
+    from qran_jax.viz import render
 
     several = len(source.arrays["train_success"]) > 1
     where = (f"seed {choice.seed}, pose {choice.pose}"
@@ -532,7 +533,7 @@ def _other_backend(made_on: str | None) -> str:
 
 
 def _run_meta(run: report.RunData, claim: str, dyn: str) -> dict[str, Any]:
-    from qran_jax import config as cfg_mod
+    from qran_jax.run import config as cfg_mod
 
     m = run.meta
     return {
@@ -568,7 +569,7 @@ def study_runs(runs_dir: Path) -> dict[tuple[str, str], list[report.RunData]]:
 def study_figure(res: report.StudyResult, fig_dir: Path) -> str:
     """Draws a study's figure (success against each factor); returns its path as REPORT.md
     links it."""
-    from qran_jax import plots
+    from qran_jax.viz import plots
 
     linear = res.linear["rate"] if res.linear else None
     suffix = f"-{res.dynamics}" if res.dynamics else ""

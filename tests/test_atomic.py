@@ -3,7 +3,7 @@ import stat
 
 import pytest
 
-from qran_jax.atomic import atomic_dir, atomic_file
+from qran_jax.run.atomic import atomic_dir, atomic_file
 
 
 @pytest.fixture

@@ -19,13 +19,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qran_jax import envs, qlearning, ran
+from qran_jax.learn import qlearning, ran
+from qran_jax.tasks import docking
 
 ROOT = Path(__file__).resolve().parents[1]
 B, T = 6, 600
 SEEDS = [10 + b for b in range(B)]
 PARAMS = dataclasses.replace(
-    envs.EnvParams(), t_max=200, start_distance_m=0.5, position_angle_range_deg=(-40.0, 40.0),
+    docking.EnvParams(), t_max=200, start_distance_m=0.5, position_angle_range_deg=(-40.0, 40.0),
     heading_offset_range_deg=(-50.0, 50.0))
 Q_CFG, RAN_CFG = qlearning.QConfig(), ran.RANConfig()
 

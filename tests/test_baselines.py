@@ -9,8 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import config as C
-from qran_jax import engine, mlp_q, qlearning, ran
+from qran_jax.learn import mlp_q, qlearning, ran
+from qran_jax.run import config as C
+from qran_jax.run import engine
 
 ROOT = Path(__file__).resolve().parents[1]
 KEY = jax.random.key(0)

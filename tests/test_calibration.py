@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from qran_jax import calibration as cal
-from qran_jax import config as C
+from qran_jax.run import config as C
+from qran_jax.study import calibration as cal
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "calibrate.py"
@@ -73,7 +73,7 @@ def test_pick_is_the_least_score_and_unscored_rank_last():
     assert [r["score"] for r in rows[:3]] == sorted(r["score"] for r in rows[:3])
     assert cal.pick(rows[::-1])["labels"] == {"env.dt": 0.2}
     # after a JSON round trip (inf -> null) the pick is the same
-    from qran_jax.results import json_safe
+    from qran_jax.run.results import json_safe
     back = json.loads(json.dumps(json_safe(rows[::-1])))
     assert cal.pick(back)["labels"] == {"env.dt": 0.2}
 

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qran_jax import checkpoint, cli, engine, results
-from qran_jax import config as C
+from qran_jax import cli
+from qran_jax.run import checkpoint, engine, results
+from qran_jax.run import config as C
 
 ROOT = Path(__file__).resolve().parents[1]
 # Kinematic base, ideal sensing, short chunks: many chunk boundaries in a few seconds of training

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qran_jax import __version__, cli, cpu_target
+from qran_jax import __version__, cli
+from qran_jax.run import cpu_target
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = str(ROOT / "configs" / "quickstart.toml")

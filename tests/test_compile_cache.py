@@ -1,6 +1,7 @@
 import jax
 
-from qran_jax import cli, compile_cache
+from qran_jax import cli
+from qran_jax.run import compile_cache
 
 
 def test_enable_sets_the_jax_option_and_makes_the_directory(tmp_path, monkeypatch):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from qran_jax import config as C
+from qran_jax.run import config as C
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -214,8 +214,8 @@ def test_mjx_accepts_its_defaults_and_the_fields_the_xml_only_draws(tmp_path):
 def test_mjx_constants_are_the_xmls():
     import numpy as np
 
-    from qran_jax.envs import mjx_dynamics as md
-    from qran_jax.envs import params as P
+    from qran_jax.tasks.docking import mjx_dynamics as md
+    from qran_jax.tasks.docking import params as P
 
     assert (md.SUBSTEPS, md.MAX_TIMESTEP) == (P.MJX_SUBSTEPS, P.MJX_MAX_TIMESTEP)
     model = md.load_mj_model(0.1)

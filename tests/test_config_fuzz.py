@@ -23,8 +23,9 @@ from unittest import mock
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from qran_jax import cli, engine
-from qran_jax import config as C
+from qran_jax import cli
+from qran_jax.run import config as C
+from qran_jax.run import engine
 
 CERTAIN_ERROR = ("experiment.seeds", [1, 2])
 FIELDS = {name: [f.name for f in dataclasses.fields(cls)]

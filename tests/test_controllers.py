@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import controllers
-from qran_jax.controllers import BANG_BANG_ACTIONS, FIVE_ACTIONS, ControllerParams
+from qran_jax.tasks.docking import controllers
+from qran_jax.tasks.docking.controllers import BANG_BANG_ACTIONS, FIVE_ACTIONS, ControllerParams
 
 
 def test_linear_controller_values_and_signs():

@@ -1,4 +1,4 @@
-"""The XLA:CPU instruction-set cap and the host fingerprint (qran_jax.cpu_target)."""
+"""The XLA:CPU instruction-set cap and the host fingerprint (qran_jax.run.cpu_target)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import sys
 
 import pytest
 
-from qran_jax import cpu_target
+from qran_jax.run import cpu_target
 
 ROOT = cpu_target.__file__.rsplit("/qran_jax/", 1)[0]
-PROBE = ("import json, os, qran_jax; from qran_jax import cpu_target as c; "
+PROBE = ("import json, os, qran_jax; from qran_jax.run import cpu_target as c; "
          "print(json.dumps([os.environ.get('XLA_FLAGS', ''), c.fingerprint()]))")
 
 

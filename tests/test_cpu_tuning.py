@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import cpu_tuning, ran
+from qran_jax.learn import ran
+from qran_jax.run import cpu_tuning
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ran.RANConfig(capacity=32, input_dim=3)

@@ -15,8 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import agent, cpu_target, engine, envs
-from qran_jax import config as C
+from qran_jax.run import agent, cpu_target, engine
+from qran_jax.run import config as C
+from qran_jax.tasks import docking
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = [
@@ -88,14 +89,14 @@ def test_first_episode_matches_plain_python_reference():
         ref = NumpyQRAN(r.eta0, r.tau, r.d_min, r.d_max, r.err_threshold, r.rho, r.kappa,
                         cfg.qlearning.gamma, cfg.qlearning.actions)
         env_state, obs = learner.env_state, np.asarray(learner.obs)
-        env_step = jax.jit(lambda st, v: envs.step(jax.random.key(0), st, v, setup.cond.env))
+        env_step = jax.jit(lambda st, v: docking.step(jax.random.key(0), st, v, setup.cond.env))
         for t in range(cfg.env.t_max):
-            s = np.asarray(envs.learner_input(jnp.asarray(obs), setup.cond.env))
+            s = np.asarray(docking.learner_input(jnp.asarray(obs), setup.cond.env))
             v = 0.25 * obs[1] + 0.35 * obs[2]  # eq. (15), the prior; epsilon = 0
             a = 0 if abs(v + 8.0) <= abs(v - 8.0) else 1
             obs2, env_state, rew, term, trunc, _ = env_step(env_state, cfg.qlearning.actions[a])
             obs2 = np.asarray(obs2)
-            s2 = np.asarray(envs.learner_input(jnp.asarray(obs2), setup.cond.env))
+            s2 = np.asarray(docking.learner_input(jnp.asarray(obs2), setup.cond.env))
             ref.learn(s, a, float(rew), s2, bool(term))
             learner = step(learner)
             net = learner.net
@@ -145,7 +146,7 @@ SHARDED = textwrap.dedent("""
     import jax
     jax.config.update("jax_num_cpu_devices", 4)
     import numpy as np
-    from qran_jax import config as C, engine
+    from qran_jax.run import config as C, engine
     assert jax.device_count() == 4
     cfg = C.load(sys.argv[1], json.loads(sys.argv[2]))
     res = engine.run(cfg, progress=False)
@@ -180,7 +181,7 @@ def test_four_devices_equal_one_device():
 # (eval_batch) leaves the steps after an episode's end empty.
 #
 # The floats depend on the program XLA:CPU writes, so on the jaxlib version and the instruction
-# set it compiles for (qran_jax.cpu_target: AVX2 on every x86-64 unless QRAN_CPU_ISA says
+# set it compiles for (qran_jax.run.cpu_target: AVX2 on every x86-64 unless QRAN_CPU_ISA says
 # otherwise). tests/data/pinned_run.json names the cpu_target key each pin was written under;
 # a host of that key must match every array to the bit. A host of another key (another jaxlib,
 # an ARM CPU, another cap) still checks the outcomes that no instruction set tried has moved
@@ -255,7 +256,7 @@ def test_stable_outcomes_hold_under_another_instruction_set():
         import json, sys
         sys.path.insert(0, "tests")
         import test_engine as T
-        from qran_jax import cpu_target
+        from qran_jax.run import cpu_target
         got = T.pinned_arrays("float32")
         pinned = T.np.load("tests/data/pinned_run.npz")
         print(json.dumps({"key": cpu_target.fingerprint()["key"],

@@ -16,8 +16,12 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from qran_jax import agent, controllers, engine, envs, ran, stats
-from qran_jax import config as C
+from qran_jax.base import stats
+from qran_jax.learn import ran
+from qran_jax.run import agent, engine
+from qran_jax.run import config as C
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import controllers
 
 # Tiny: kinematic base, ideal sensing, 3 seeds x 2 episodes. Fields that the tests change are
 # traced (k_p, gains, epsilon0) where possible, so that most runs share one compiled program.
@@ -101,7 +105,7 @@ def _first_episode_steps(setup, learner: agent.Agent) -> int:
         v = controllers.supervised_ran(c.supervised_ran, learner.prior_net, obs, c.env,
                                        c.supervised.output_scale)
         v = actions[controllers.to_discrete(v, actions)]
-        obs, state, _, term, trunc, _ = envs.step(jax.random.key(0), state, v, c.env)
+        obs, state, _, term, trunc, _ = docking.step(jax.random.key(0), state, v, c.env)
         return obs, state, term | trunc, t + 1
 
     init = (learner.obs, learner.env_state, jnp.zeros((), bool), jnp.zeros((), jnp.int32))
@@ -230,7 +234,7 @@ def test_outcomes_agree_with_trajectories_and_masks():
     assert n_success > 0 and n_failure > 0
 
 
-def _goal_box(p: envs.EnvParams, traj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _goal_box(p: docking.EnvParams, traj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per recorded step: the grasp margin (>= 0 inside the goal box) and the body's front x, m."""
     x, y = traj[..., 0] / 1e3, traj[..., 1] / 1e3
     th = np.deg2rad(traj[..., 2])

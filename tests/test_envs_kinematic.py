@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import controllers, envs
-from qran_jax.envs import EnvParams, kinematic
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import EnvParams, controllers, kinematic
 
 IDEAL = EnvParams()
 CAMERA = EnvParams(sensing="camera", pixel_noise_px=0.0, dropout_prob=0.0)
@@ -23,19 +23,19 @@ def run_episodes(params, poses, key):
     """
 
     def one(pose, k):
-        obs, state = envs.reset_to(pose, params, k)
+        obs, state = docking.reset_to(pose, params, k)
 
         def body(carry, k_t):
             obs, state, done, n, last = carry
             v_rot = controllers.linear(obs)
-            obs2, state2, _, term, trunc, info = envs.step(k_t, state, v_rot, params)
+            obs2, state2, _, term, trunc, info = docking.step(k_t, state, v_rot, params)
             live = ~done
             pick = lambda new, old: jnp.where(live, new, old)  # noqa: E731
             state = jax.tree.map(pick, state2, state)
             last = jax.tree.map(pick, dict(info, truncated=trunc), last)
             return (pick(obs2, obs), state, done | term | trunc, n + live, last), None
 
-        info0 = envs.step(k, state, 0.0, params)[5]
+        info0 = docking.step(k, state, 0.0, params)[5]
         last0 = jax.tree.map(jnp.zeros_like, dict(info0, truncated=jnp.bool_(False)))
         init = (obs, state, jnp.bool_(False), jnp.int32(0), last0)
         (obs, _, _, n, last), _ = jax.lax.scan(body, init, jax.random.split(k, params.t_max))
@@ -46,7 +46,7 @@ def run_episodes(params, poses, key):
 
 def grid_poses(params, distance, angles, offsets):
     phi, off = np.meshgrid(angles, offsets)
-    return jax.vmap(lambda a, b: envs.start_pose(distance, a, b, params))(
+    return jax.vmap(lambda a, b: docking.start_pose(distance, a, b, params))(
         jnp.asarray(phi.ravel(), jnp.float32), jnp.asarray(off.ravel(), jnp.float32))
 
 
@@ -63,14 +63,14 @@ def test_polar_rates_match_eq14_by_finite_differences():
     w = rng.uniform(-0.3, 0.3, n)  # rad/s
 
     def rates(d, a, b, v, w):
-        pose = envs.start_pose(d, a, b, params)
+        pose = docking.start_pose(d, a, b, params)
         q = jnp.concatenate([pose[:2], jnp.deg2rad(pose[2:]), jnp.zeros(2)])
         dyn = kinematic.init(params, q)
         # Central difference: the unicycle run backwards in time is the same arc with (-v, -w).
         ahead = kinematic.step(params, dyn, jnp.stack([v, w, 0.0, 0.0]))
         behind = kinematic.step(params, dyn, jnp.stack([-v, -w, 0.0, 0.0]))
-        fd = (envs.polar_state(params, ahead.q) - envs.polar_state(params, behind.q)) / (2 * dt)
-        polar = envs.polar_state(params, dyn.q)
+        fd = (docking.polar_state(params, ahead.q) - docking.polar_state(params, behind.q)) / (2 * dt)
+        polar = docking.polar_state(params, dyn.q)
         p, alpha = polar[0], jnp.deg2rad(polar[1])
         # eq. (14); beta = -beta_14 flips the sign of its last row.
         rhs = jnp.stack([-jnp.cos(alpha) * v,
@@ -119,7 +119,7 @@ def test_head_servo_slew_rate_and_range():
 
 def test_reset_samples_distinct_poses_inside_the_ranges():
     keys = jax.random.split(jax.random.key(3), 256)
-    _, states = jax.jit(jax.vmap(envs.reset, in_axes=(0, None)))(keys, IDEAL)
+    _, states = jax.jit(jax.vmap(docking.reset, in_axes=(0, None)))(keys, IDEAL)
     q = np.asarray(states.dyn.q)
     gx = -IDEAL.gripper_reach_m
     dist = np.hypot(q[:, 0] - gx, q[:, 1])
@@ -134,8 +134,8 @@ def test_reset_samples_distinct_poses_inside_the_ranges():
 
 
 def test_reset_to_points_the_head_at_the_can():
-    pose = envs.start_pose(0.5, 10.0, 5.0, IDEAL)
-    obs, state = envs.reset_to(pose, IDEAL)
+    pose = docking.start_pose(0.5, 10.0, 5.0, IDEAL)
+    obs, state = docking.reset_to(pose, IDEAL)
     cam_pos, cam_r = kinematic.camera_pose(IDEAL, state.dyn)
     axis = -cam_r[:, 2]
     to_can = jnp.array([0.0, 0.0, IDEAL.can_center_z]) - cam_pos
@@ -146,8 +146,8 @@ def test_reset_to_points_the_head_at_the_can():
 
 def test_auto_reset_gives_a_fresh_sampled_pose():
     goal_pose = jnp.array([-IDEAL.gripper_reach_m, 0.0, 0.0])  # at the goal: done at once
-    _, state = envs.reset_to(goal_pose, IDEAL)
-    outs = [envs.auto_reset_step(jax.random.key(k), state, 0.0, IDEAL) for k in (1, 2)]
+    _, state = docking.reset_to(goal_pose, IDEAL)
+    outs = [docking.auto_reset_step(jax.random.key(k), state, 0.0, IDEAL) for k in (1, 2)]
     fresh = []
     for obs, new, reward, term, trunc, info in outs:
         assert bool(term) and not bool(trunc) and bool(info["goal"])
@@ -160,8 +160,8 @@ def test_auto_reset_gives_a_fresh_sampled_pose():
         fresh.append(q)
     assert not np.allclose(fresh[0], fresh[1])
     # An episode that goes on is not reset.
-    _, state = envs.reset(jax.random.key(5), IDEAL)
-    obs, new, _, term, trunc, info = envs.auto_reset_step(jax.random.key(6), state, 0.0, IDEAL)
+    _, state = docking.reset(jax.random.key(5), IDEAL)
+    obs, new, _, term, trunc, info = docking.auto_reset_step(jax.random.key(6), state, 0.0, IDEAL)
     assert not bool(term | trunc) and int(new.t) == 1
     np.testing.assert_allclose(info["final_obs"], obs)
 
@@ -170,8 +170,8 @@ def test_auto_reset_gives_a_fresh_sampled_pose():
 
 @jax.jit
 def _first_step(pose, params):
-    _, state = envs.reset_to(pose, params)
-    return envs.step(jax.random.key(0), state, 0.0, params)
+    _, state = docking.reset_to(pose, params)
+    return docking.step(jax.random.key(0), state, 0.0, params)
 
 
 def first_step(pose, params=IDEAL):
@@ -198,11 +198,11 @@ _BEARING = np.deg2rad(65.0)
 
 
 @pytest.mark.parametrize("pose, reason, params", [
-    ([-0.2, 0.0, 0.0], envs.FAIL_COLLISION, IDEAL),  # the front is past the table edge
-    ([-2.3, 0.0, 82.0], envs.FAIL_ALPHA, IDEAL),  # the can still within the pan range
+    ([-0.2, 0.0, 0.0], docking.FAIL_COLLISION, IDEAL),  # the front is past the table edge
+    ([-2.3, 0.0, 82.0], docking.FAIL_ALPHA, IDEAL),  # the can still within the pan range
     # facing the goal point, which lies at a world bearing of -65 deg: beta = -65
-    ([-0.3 - np.cos(_BEARING), np.sin(_BEARING), -65.0], envs.FAIL_BETA, IDEAL),
-    ([-2.3, 0.0, 150.0], envs.FAIL_LOST, CAMERA),  # pan saturates at 90: the can leaves the image
+    ([-0.3 - np.cos(_BEARING), np.sin(_BEARING), -65.0], docking.FAIL_BETA, IDEAL),
+    ([-2.3, 0.0, 150.0], docking.FAIL_LOST, CAMERA),  # pan saturates at 90: the can leaves the image
 ])
 def test_failure_reasons(pose, reason, params):
     _, _, reward, term, trunc, info = first_step(pose, params)
@@ -213,10 +213,10 @@ def test_failure_reasons(pose, reason, params):
 
 def test_truncation_is_not_termination():
     params = dataclasses.replace(IDEAL, t_max=3)
-    obs, state = envs.reset(jax.random.key(0), params)
+    obs, state = docking.reset(jax.random.key(0), params)
     rewards, flags = [], []
     for k in range(3):
-        obs, state, r, term, trunc, _ = envs.step(jax.random.key(k), state, 0.0, params)
+        obs, state, r, term, trunc, _ = docking.step(jax.random.key(k), state, 0.0, params)
         rewards.append(float(r))
         flags.append((bool(term), bool(trunc)))
     assert flags == [(False, False), (False, False), (False, True)]
@@ -225,7 +225,7 @@ def test_truncation_is_not_termination():
 
 def test_learner_input_normalizes_by_the_failure_bounds():
     obs = jnp.array([[10.0, -80.0, 60.0], [0.0, 0.0, 0.0], [5.0, 200.0, -100.0]])
-    np.testing.assert_allclose(envs.learner_input(obs, IDEAL), [[0, 1], [0.5, 0.5], [1, 0]])
+    np.testing.assert_allclose(docking.learner_input(obs, IDEAL), [[0, 1], [0.5, 0.5], [1, 0]])
 
 
 # --- validation ------------------------------------------------------------------------------
@@ -259,11 +259,11 @@ def test_jit_vmap_over_256_starts_and_params_compiles_once():
 
     def rollout(key, params):
         traces.append(1)
-        obs, state = envs.reset(key, params)
+        obs, state = docking.reset(key, params)
 
         def body(carry, k):
             obs, state = carry
-            obs, state, r, term, trunc, _ = envs.auto_reset_step(k, state, controllers.linear(obs),
+            obs, state, r, term, trunc, _ = docking.auto_reset_step(k, state, controllers.linear(obs),
                                                                  params)
             return (obs, state), (r, term | trunc)
 

@@ -11,9 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import cli, envs
-from qran_jax.envs import EnvParams, kinematic, lag
-from qran_jax.envs.params import MJX_DRIVE_TAU_S
+from qran_jax import cli
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import EnvParams, kinematic, lag
+from qran_jax.tasks.docking.params import MJX_DRIVE_TAU_S
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,10 +62,10 @@ def test_kinematic_drive_lag_reproduces_the_step_response():
 
 
 def _rollout(p: EnvParams, n: int, v_rot: float = 4.0):
-    obs, state = envs.reset_to(envs.start_pose(2.0, 10.0, 5.0, p), p, jax.random.key(1))
+    obs, state = docking.reset_to(docking.start_pose(2.0, 10.0, 5.0, p), p, jax.random.key(1))
 
     def body(st, t):
-        o, st, *_ = envs.step(jax.random.fold_in(jax.random.key(2), t), st, v_rot, p)
+        o, st, *_ = docking.step(jax.random.fold_in(jax.random.key(2), t), st, v_rot, p)
         return st, (o, st.pending)
 
     return obs, state, jax.lax.scan(body, state, jnp.arange(n))[1]
@@ -87,11 +88,11 @@ def test_head_command_lag_filters_the_servo_target():
     """One step from the same state: lagged target = prev + (1 - e^{-dt/tau}) (servo - prev)."""
     base = EnvParams(sensing="camera")
     slow = EnvParams(sensing="camera", head_tau_s=0.5)
-    pose = envs.start_pose(1.5, 15.0, 8.0, base)
-    _, s0 = envs.reset_to(pose, base, jax.random.key(0))
+    pose = docking.start_pose(1.5, 15.0, 8.0, base)
+    _, s0 = docking.reset_to(pose, base, jax.random.key(0))
     key = jax.random.key(3)
-    _, fast_state, *_ = envs.step(key, s0, 0.0, base)
-    _, slow_state, *_ = envs.step(key, s0, 0.0, slow)
+    _, fast_state, *_ = docking.step(key, s0, 0.0, base)
+    _, slow_state, *_ = docking.step(key, s0, 0.0, slow)
     a = 1.0 - np.exp(-0.1 / 0.5)
     expected = s0.head_target + a * (fast_state.head_target - s0.head_target)
     np.testing.assert_allclose(slow_state.head_target, expected, rtol=1e-6, atol=1e-7)
@@ -133,7 +134,7 @@ def test_mjx_accepts_only_its_own_drive_lag():
     with pytest.raises(ValueError, match="MJX base's drive lag"):
         EnvParams(dynamics="mjx", base_tau_s=0.3)
     # the constant is the XML's: tau = mass / kv of the forward and yaw servos
-    xml = ET.parse(ROOT / "qran_jax" / "envs" / "assets" / "docking.xml").getroot()
+    xml = ET.parse(ROOT / "qran_jax" / "tasks" / "docking" / "assets" / "docking.xml").getroot()
     kv = {a.get("name"): float(a.get("kv")) for a in xml.iter("velocity")}
     masses = [float(i.get("mass")) for i in xml.iter("inertial")]
     assert sum(masses) / kv["drive_fwd"] == pytest.approx(MJX_DRIVE_TAU_S, rel=0.01)

@@ -1,7 +1,7 @@
-"""Tests of ``qran_jax.envs.mjx_dynamics``: the MuJoCo/MJX base and pan-tilt head.
+"""Tests of ``qran_jax.tasks.docking.mjx_dynamics``: the MuJoCo/MJX base and pan-tilt head.
 
 The kinematic reference is the closed-form unicycle arc, written here in NumPy (independent of
-``qran_jax/envs/kinematic.py``). Every single-robot rollout goes through one jitted function with a
+``qran_jax/tasks/docking/kinematic.py``). Every single-robot rollout goes through one jitted function with a
 fixed horizon, so the whole file compiles MJX twice (that rollout and the batched rollout).
 """
 
@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from qran_jax.envs import mjx_dynamics as md
+from qran_jax.tasks.docking import mjx_dynamics as md
 
 DT = 0.1  # control period of every rollout here, s
 T = 80  # control steps of every single-robot rollout (8 s)
@@ -128,7 +128,7 @@ def test_joint_ranges_and_camera_are_the_papers():
 
 
 def test_scene_geometry_matches_env_params_defaults():
-    params_mod = pytest.importorskip("qran_jax.envs.params")
+    params_mod = pytest.importorskip("qran_jax.tasks.docking.params")
     p = params_mod.EnvParams()
     model = md.load_mj_model(p.dt)
     data = md.mj_init(model, np.zeros(5))

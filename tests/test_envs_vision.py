@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import envs
-from qran_jax.envs import EnvParams, geometry, kinematic, vision
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import EnvParams, geometry, kinematic, vision
 
 P = EnvParams(sensing="camera", pixel_noise_px=0.0, dropout_prob=0.0)
 F = 160.0 / np.tan(np.deg2rad(47.5 / 2))  # focal length, px
@@ -168,9 +168,9 @@ def test_camera_estimates_near_the_truth_after_reset(phi, offset):
     down sees lower); P_hat and alpha_hat are read off the head (alpha_hat is the pan to the can,
     not the true alpha to the goal point 0.3 m behind it); beta_hat has the sign of the true
     beta but a smaller size (arctan of the image slope, docs/simulation.md)."""
-    pose = envs.start_pose(0.7, phi, offset, P)
-    obs, state = envs.reset_to(pose, P)
-    ideal_obs, _ = envs.reset_to(pose, dataclasses.replace(P, sensing="ideal"))
+    pose = docking.start_pose(0.7, phi, offset, P)
+    obs, state = docking.reset_to(pose, P)
+    ideal_obs, _ = docking.reset_to(pose, dataclasses.replace(P, sensing="ideal"))
     np.testing.assert_allclose(state.prev_px[0], 160.0, atol=2.0)
     assert 120.0 <= float(state.prev_px[1]) <= 126.0
     head = np.rad2deg(np.asarray(state.dyn.q[3:]))
@@ -188,8 +188,8 @@ def _near_field(params: EnvParams, distances) -> tuple[np.ndarray, np.ndarray]:
     off the table normal, heading at the goal point, noise-free."""
     errors, counts = [], []
     for d in distances:
-        obs, state = envs.reset_to(envs.start_pose(d, 10.0, 0.0, params), params)
-        beta = float(envs.polar_state(params, state.dyn.q)[2])
+        obs, state = docking.reset_to(docking.start_pose(d, 10.0, 0.0, params), params)
+        beta = float(docking.polar_state(params, state.dyn.q)[2])
         cam = kinematic.camera_pose(params, state.dyn)
         _, mask = vision.pixelize(jax.random.key(0), *vision.project(
             vision.stripe_points(params), *cam, params), params)

@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
+
+import pytest
+
+import qran_jax
 
 PKG = Path(__file__).resolve().parents[1] / "qran_jax"
 
@@ -64,28 +69,68 @@ def test_find_cycle_detects_a_planted_cycle():
 
 def test_no_import_cycle():
     graph = import_graph()
-    assert {"qran_jax.agent", "qran_jax.engine", "qran_jax.envs.geometry",
-            "qran_jax.envs.vision"} <= set(graph)
+    assert {"qran_jax.run.agent", "qran_jax.run.engine", "qran_jax.tasks.docking.geometry",
+            "qran_jax.tasks.docking.vision"} <= set(graph)
     # a package's __init__ re-exporting its modules is not a cycle of the modules themselves
     modules_only = {m: {d for d in deps if not PKG.joinpath(*d.split(".")[1:]).is_dir()}
                     for m, deps in graph.items()}
     assert find_cycle(modules_only) is None
 
 
+# The layers from the ground up (docs/architecture.md): a module imports only modules of its own
+# layer and of those below. Modules at the package's root (cli, reproduce) are the top layer; the
+# package's face (qran_jax/__init__.py) may name any layer.
+LAYERS = ("base", "learn", "tasks", "run", "study", "viz", "commands")
+
+
+def layer_of(module: str) -> str:
+    """The layer of ``qran_jax.<layer>.<...>`` (a root module's is "commands")."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 or parts[1] in LAYERS else "commands"
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
+    """Every (module, imported) pair whose import climbs to a higher layer."""
+    rank = {name: i for i, name in enumerate(LAYERS)}
+    return sorted((m, d) for m, deps in graph.items() if m != "qran_jax" for d in deps
+                  if d != "qran_jax" and rank[layer_of(d)] > rank[layer_of(m)])
+
+
+def test_upward_imports_detects_a_planted_one():
+    planted = {"qran_jax.learn.ran": {"qran_jax.base.validate", "qran_jax.run.engine"},
+               "qran_jax.run.engine": {"qran_jax.learn.ran"}, "qran_jax.cli": {"qran_jax.viz.plots"}}
+    assert upward_imports(planted) == [("qran_jax.learn.ran", "qran_jax.run.engine")]
+
+
+def test_every_module_sits_in_a_layer():
+    for module in import_graph():
+        if module != "qran_jax":
+            assert layer_of(module) in LAYERS, module
+
+
 def test_imports_stack_one_way():
     graph = import_graph()
-    below = {
-        "qran_jax.envs.geometry": set(),  # leaves: nothing of the package but validate (and
-        "qran_jax.ran": set(),            # EnvParams, for type hints only)
-        "qran_jax.controllers": {"qran_jax.agent", "qran_jax.engine", "qran_jax.config"},
-        "qran_jax.config": {"qran_jax.agent", "qran_jax.engine"},
-        "qran_jax.agent": {"qran_jax.engine", "qran_jax.results", "qran_jax.cli"},
+    assert upward_imports(graph) == []
+    # within the layers: the leaves, and the order inside run/
+    for leaf in ("qran_jax.tasks.docking.geometry", "qran_jax.learn.ran"):
+        assert graph[leaf] <= {"qran_jax.base.validate", "qran_jax.tasks.docking.params"}, leaf
+    within = {
+        "qran_jax.tasks.docking.controllers": {"qran_jax.run.agent", "qran_jax.run.config"},
+        "qran_jax.run.config": {"qran_jax.run.agent", "qran_jax.run.engine"},
+        "qran_jax.run.agent": {"qran_jax.run.engine", "qran_jax.run.results"},
     }
-    for module, forbidden in below.items():
-        deps = graph[module]
-        if not forbidden:
-            assert deps <= {"qran_jax.validate", "qran_jax.envs.params"}, (module, deps)
-        assert not deps & forbidden, (module, deps & forbidden)
-    for module in ("qran_jax.envs.core", "qran_jax.envs.vision", "qran_jax.envs.kinematic"):
-        assert not any(d.startswith("qran_jax.") and not d.startswith("qran_jax.envs")
-                       and d != "qran_jax.validate" for d in graph[module]), module
+    for module, forbidden in within.items():
+        assert not graph[module] & forbidden, (module, graph[module] & forbidden)
+    for module in ("qran_jax.tasks.docking.core", "qran_jax.tasks.docking.vision",
+                   "qran_jax.tasks.docking.kinematic"):
+        assert all(d.startswith("qran_jax.tasks.docking") or d == "qran_jax.base.validate"
+                   for d in graph[module]), module
+
+
+def test_flat_names_of_the_last_release_resolve_with_a_warning():
+    for old, new in qran_jax._MOVED.items():
+        with pytest.warns(DeprecationWarning, match=f"qran_jax.{old} is now qran_jax.{new}"):
+            module = getattr(qran_jax, old)
+        assert module is importlib.import_module(f"qran_jax.{new}")
+    with pytest.raises(AttributeError):
+        qran_jax.no_such_module  # noqa: B018

@@ -10,7 +10,8 @@ import pytest
 from matplotlib.image import AxesImage
 from matplotlib.lines import Line2D
 
-from qran_jax import cli, plots
+from qran_jax import cli
+from qran_jax.viz import plots
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = str(ROOT / "configs" / "quickstart.toml")

@@ -8,13 +8,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import config as C
-from qran_jax import controllers, engine, envs, policy_probe, qlearning, ran
+from qran_jax.learn import qlearning, ran
+from qran_jax.run import config as C
+from qran_jax.run import engine, policy_probe
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import controllers
 
 ROOT = Path(__file__).resolve().parents[1]
 RAN = ran.RANConfig(capacity=8, input_dim=3)
 Q = qlearning.QConfig()
-ENV = envs.EnvParams()
+ENV = docking.EnvParams()
 GAINS = controllers.ControllerParams()
 
 
@@ -53,7 +56,7 @@ def test_q_grid_equals_q_values_point_by_point():
     np.testing.assert_allclose(beta[[0, 4, -1]], [-60.0, 0.0, 60.0])
     for i, j in [(0, 0), (4, 4), (8, 0), (2, 7), (6, 3)]:
         obs = jnp.array([0.0, alpha[i], beta[j]])
-        expected = qlearning.q_values(RAN, NET, Q, envs.learner_input(obs, ENV))
+        expected = qlearning.q_values(RAN, NET, Q, docking.learner_input(obs, ENV))
         np.testing.assert_allclose(q[i, j], expected, rtol=1e-6, atol=1e-7)
     assert float(np.ptp(q[..., 0])) > 0.1  # not a constant grid
     np.testing.assert_array_equal(policy_probe.greedy_map(q), jnp.argmax(q, axis=-1))

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from qran_jax import config as C
-from qran_jax import engine
-from qran_jax.envs import EnvParams
-from qran_jax.envs.profiles import PROFILES
+from qran_jax.run import config as C
+from qran_jax.run import engine
+from qran_jax.tasks.docking import EnvParams
+from qran_jax.tasks.docking.profiles import PROFILES
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICKSTART = ROOT / "configs" / "quickstart.toml"

@@ -1,4 +1,4 @@
-"""Tests of ``qran_jax.ran``: the Resource Allocating Network of Section III, eqs. (1)-(13).
+"""Tests of ``qran_jax.learn.ran``: the Resource Allocating Network of Section III, eqs. (1)-(13).
 
 The core check is an independent float64 NumPy implementation of eqs. (6)-(11) (``RefRAN``, below,
 written from the paper and not from ``ran.py``: a true variable-size network held in growing
@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from qran_jax import ran
-from qran_jax.ran import RANConfig
+from qran_jax.learn import ran
+from qran_jax.learn.ran import RANConfig
 
 
 def x64():

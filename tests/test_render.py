@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from qran_jax import cli, engine, mlp_q, qlearning, ran, render, results
-from qran_jax.envs import vision
+from qran_jax import cli
+from qran_jax.learn import mlp_q, qlearning, ran
+from qran_jax.run import engine, results
+from qran_jax.tasks.docking import vision
+from qran_jax.viz import render
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = str(ROOT / "configs" / "quickstart.toml")
@@ -342,7 +345,7 @@ def test_mujoco_panel_without_a_backend_says_how(tiny_run, tmp_path, capsys, mon
 
 
 def test_mujoco_panel_shows_each_frames_renders(episode):
-    from qran_jax.envs import mjx_dynamics
+    from qran_jax.tasks.docking import mjx_dynamics
 
     assert render.HEAD_CAMERA == mjx_dynamics.CAMERA
     assert render._scene_path() == mjx_dynamics.XML_PATH
@@ -365,6 +368,6 @@ def test_only_the_cli_imports_render():
             names = ([f"{node.module}.{a.name}" for a in node.names] + [node.module]
                      if isinstance(node, ast.ImportFrom) and node.module else
                      [a.name for a in node.names] if isinstance(node, ast.Import) else [])
-            if "qran_jax.render" in names:
+            if "qran_jax.viz.render" in names:
                 importers.add(path.relative_to(pkg).as_posix())
     assert importers == {"cli.py", "reproduce.py"}  # the command line, the report's strips

@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from qran_jax import cli, plots, report
-from qran_jax.report import FAILS, HOLDS, INCONCLUSIVE
+from qran_jax import cli
+from qran_jax.study import report
+from qran_jax.study.report import FAILS, HOLDS, INCONCLUSIVE
+from qran_jax.viz import plots
 
 PNG = b"\x89PNG\r\n\x1a\n"
 TRAJ_L = 60

@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from qran_jax import cli, plots, report, reproduce
-from qran_jax import config as cfg_mod
-from qran_jax.envs.profiles import PROFILES
+from qran_jax import cli, reproduce
+from qran_jax.run import config as cfg_mod
+from qran_jax.study import report
+from qran_jax.tasks.docking.profiles import PROFILES
+from qran_jax.viz import plots
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper"
@@ -150,7 +152,8 @@ def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
 
 
 def _no_training(monkeypatch) -> None:
-    from qran_jax import engine, render
+    from qran_jax.run import engine
+    from qran_jax.viz import render
 
     def refuse(*args, **kwargs):
         raise AssertionError("trained")

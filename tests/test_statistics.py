@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qran_jax import config as C
-from qran_jax import engine, results
+from qran_jax.run import config as C
+from qran_jax.run import engine, results
 
 ROOT = Path(__file__).resolve().parents[1]
 

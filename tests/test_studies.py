@@ -12,9 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qran_jax import cli, plots, report, reproduce
-from qran_jax import config as cfg_mod
-from qran_jax.config import ConfigError
+from qran_jax import cli, reproduce
+from qran_jax.run import config as cfg_mod
+from qran_jax.run.config import ConfigError
+from qran_jax.study import report
+from qran_jax.viz import plots
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "configs" / "studies"
@@ -81,7 +83,7 @@ def test_readings_one_at_a_time_plus_all_literal(plans):
 
 
 def reproduce_groups(exp):
-    from qran_jax import engine
+    from qran_jax.run import engine
 
     return engine.build(exp.config).groups
 

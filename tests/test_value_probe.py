@@ -13,10 +13,11 @@ import jax
 import numpy as np
 import pytest
 
-from qran_jax import cli, envs
-from qran_jax import value_probe as vp
-from qran_jax.controllers import ControllerParams
-from qran_jax.envs import EnvParams
+from qran_jax import cli
+from qran_jax.study import value_probe as vp
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import EnvParams
+from qran_jax.tasks.docking.controllers import ControllerParams
 
 CP = ControllerParams()
 ACTIONS = (-8.0, 8.0)
@@ -33,11 +34,11 @@ def probe() -> vp.GapProbe:
 
 
 def _reference_q(i: int, j: int, length: int) -> tuple[int, list[float]]:
-    """Q^pi at state j of trajectory i by a plain loop over a jitted ``envs.step``."""
-    step = jax.jit(lambda k, s, v: envs.step(k, s, v, ENV))
+    """Q^pi at state j of trajectory i by a plain loop over a jitted ``docking.step``."""
+    step = jax.jit(lambda k, s, v: docking.step(k, s, v, ENV))
     pi = jax.jit(lambda obs: vp.prior_action(obs, CP, ACTIONS))
     reset_key, noise_key = vp.trajectory_keys(KEY, jax.numpy.int32(i))
-    _, state = envs.reset(reset_key, ENV)
+    _, state = docking.reset(reset_key, ENV)
     t_j = (j * length) // S
     for k in range(t_j):  # replay the prior's episode up to the recorded step
         _, state, *_ = step(jax.random.fold_in(noise_key, k), state, ACTIONS[int(pi(state.obs))])

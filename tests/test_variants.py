@@ -10,11 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import config as C
-from qran_jax import engine, envs, policy_probe, qlearning, ran
+from qran_jax.learn import qlearning, ran
+from qran_jax.run import config as C
+from qran_jax.run import engine, policy_probe
+from qran_jax.tasks import docking
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV = envs.EnvParams()
+ENV = docking.EnvParams()
 RAN = ran.RANConfig(capacity=16)
 KEY = jax.random.key(0)
 
@@ -70,10 +72,10 @@ def test_joint_net_lets_a_u_minus8_sample_move_a_u_plus8_neuron():
 
 def test_state_with_p_hat_and_input_dims():
     obs = jnp.array([[30.0, 0.0, 0.0], [60.0, 80.0, -60.0], [75.0, -80.0, 60.0], [0.0, 8, 6]])
-    default = qlearning.learner_state(qlearning.QConfig(), obs, ENV)
-    np.testing.assert_array_equal(default, envs.learner_input(obs, ENV))  # the paper's state
+    default = docking.learner_state(obs, ENV, qlearning.QConfig().state)
+    np.testing.assert_array_equal(default, docking.learner_input(obs, ENV))  # the paper's state
     q = qlearning.QConfig(state="alpha_beta_p")
-    s = qlearning.learner_state(q, obs, ENV)
+    s = docking.learner_state(obs, ENV, q.state)
     np.testing.assert_allclose(s[:, :2], default)
     np.testing.assert_allclose(s[:, 2], [0.5, 1.0, 1.0, 0.0])  # P_hat / 60 deg, clipped
     assert qlearning.input_dim(q) == 4

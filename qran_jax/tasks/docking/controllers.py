@@ -15,9 +15,9 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from qran_jax import ran
-from qran_jax.envs import EnvParams, learner_input
-from qran_jax.validate import check_range
+from qran_jax.base.validate import check_range
+from qran_jax.learn import ran
+from qran_jax.tasks.docking import EnvParams, learner_input
 
 BANG_BANG_ACTIONS = (-8.0, 8.0)  # deg/s, the paper's action set (Section IV-C)
 FIVE_ACTIONS = (-8.0, -4.0, 0.0, 4.0, 8.0)  # deg/s, the larger set tried in Section V-A

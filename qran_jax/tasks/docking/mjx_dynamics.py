@@ -1,6 +1,6 @@
 """MuJoCo/MJX PeopleBot: a base with momentum and servo lag and a pan-tilt head with slew limits.
 
-The same interface as ``qran_jax/envs/kinematic.py`` (SI units, see docs/conventions.md)::
+The same interface as ``qran_jax/tasks/docking/kinematic.py`` (SI units, see docs/conventions.md)::
 
     init(params, pose) -> DynState          # pose [5] = (x m, y m, theta rad, pan rad, tilt rad)
     step(params, dyn, command) -> DynState  # command [4] = (v_trans m/s, v_rot rad/s,
@@ -31,11 +31,11 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from qran_jax.envs.geometry import wrap_angle
-from qran_jax.envs.params import MJX_MAX_TIMESTEP, MJX_SUBSTEPS
+from qran_jax.tasks.docking.geometry import wrap_angle
+from qran_jax.tasks.docking.params import MJX_MAX_TIMESTEP, MJX_SUBSTEPS
 
 if TYPE_CHECKING:
-    from qran_jax.envs.params import EnvParams
+    from qran_jax.tasks.docking.params import EnvParams
 
 XML_PATH = pathlib.Path(__file__).parent / "assets" / "docking.xml"
 CAMERA = "head"

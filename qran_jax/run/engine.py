@@ -26,8 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax import cpu_tuning, policy_probe, qlearning, ran, sharding
-from qran_jax.agent import (
+from qran_jax.learn import ran
+from qran_jax.run import cpu_tuning, policy_probe, sharding
+from qran_jax.run.agent import (
     TRAJ_FIELDS,
     Agent,
     Condition,
@@ -42,11 +43,12 @@ from qran_jax.agent import (
     init_agent,
     needs_supervised,
     reset_done,
+    return_bounds,
 )
-from qran_jax.config import Config, ConfigError, ExperimentConfig, conditions
+from qran_jax.run.config import Config, ConfigError, ExperimentConfig, conditions
 
 if TYPE_CHECKING:
-    from qran_jax.checkpoint import Saver
+    from qran_jax.run.checkpoint import Saver
 
 
 def _stack(trees: list) -> Any:
@@ -433,7 +435,7 @@ class Program:
         Raises:
           CheckpointError: the leaves do not fit this program's agents (count, shape, dtype).
         """
-        from qran_jax.checkpoint import CheckpointError
+        from qran_jax.run.checkpoint import CheckpointError
 
         shapes = jax.eval_shape(lambda s: self.init(group, s), setups)
         expected = jax.tree.leaves(shapes)
@@ -550,8 +552,8 @@ class Program:
         n_real = len(group.conditions) * self.experiment.seeds
         measures = sharding.gather(health_batch(setups, agents.net, agents.health, n_grid))
         out = {f"health_{name}": np.asarray(measures[name])[:n_real] for name in HEALTH_NAMES}
-        out["return_bounds"] = np.stack([np.asarray(qlearning.return_bounds(c.q, c.env),
-                                                    np.float32) for c in group.conditions])
+        out["return_bounds"] = np.stack([np.asarray(return_bounds(c), np.float32)
+                                         for c in group.conditions])
         return out
 
     def run_group(self, group: Group,

@@ -24,8 +24,9 @@ from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Patch, Rectangle  # noqa: E402
 
-from qran_jax import calibration, report, stats  # noqa: E402
-from qran_jax.atomic import atomic_file  # noqa: E402
+from qran_jax.base import stats  # noqa: E402
+from qran_jax.run.atomic import atomic_file  # noqa: E402
+from qran_jax.study import calibration, report
 
 POLICY_ARRAYS = ("policy_q_grid", "policy_grid_alpha_deg", "policy_grid_beta_deg",
                  "policy_agreement")

@@ -24,10 +24,10 @@ from typing import TYPE_CHECKING, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from qran_jax.envs.geometry import head_limits, wrap_angle
+from qran_jax.tasks.docking.geometry import head_limits, wrap_angle
 
 if TYPE_CHECKING:
-    from qran_jax.envs.params import EnvParams
+    from qran_jax.tasks.docking.params import EnvParams
 
 _NEAR_M = 1e-3  # points closer than this to the camera plane (or behind it) are not imaged
 

@@ -13,10 +13,11 @@ from typing import Any
 import jax
 import numpy as np
 
-from qran_jax import cpu_target, stats
-from qran_jax.agent import TRAJ_FIELDS
-from qran_jax.atomic import atomic_dir
-from qran_jax.engine import Results
+from qran_jax.base import stats
+from qran_jax.run import cpu_target
+from qran_jax.run.agent import TRAJ_FIELDS
+from qran_jax.run.atomic import atomic_dir
+from qran_jax.run.engine import Results
 
 
 def _eval_summary(success: np.ndarray, steps: np.ndarray) -> dict[str, Any]:

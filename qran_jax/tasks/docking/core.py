@@ -31,12 +31,13 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from qran_jax.envs import vision
-from qran_jax.envs.geometry import head_limits, mount_camera_pose, wrap_angle
-from qran_jax.envs.lag import first_order
-from qran_jax.envs.params import EnvParams
+from qran_jax.tasks.docking import vision
+from qran_jax.tasks.docking.geometry import head_limits, mount_camera_pose, wrap_angle
+from qran_jax.tasks.docking.lag import first_order
+from qran_jax.tasks.docking.params import EnvParams
 
-_DYNAMICS_MODULES = {"kinematic": "qran_jax.envs.kinematic", "mjx": "qran_jax.envs.mjx_dynamics"}
+_DYNAMICS_MODULES = {"kinematic": "qran_jax.tasks.docking.kinematic",
+                     "mjx": "qran_jax.tasks.docking.mjx_dynamics"}
 
 # Failure reason codes (info["failure_reason"]); 0 = no failure. A step that fails for several
 # reasons reports the first in this order.
@@ -102,6 +103,27 @@ def learner_input(obs: jax.Array, params: EnvParams) -> jax.Array:
     """
     lim = jnp.stack([params.alpha_limit_deg, params.beta_limit_deg])
     return jnp.clip((obs[..., 1:3] + lim) / (2.0 * lim), 0.0, 1.0)
+
+
+def learner_state(obs: jax.Array, params: EnvParams, state: str = "alpha_beta") -> jax.Array:
+    """The learner's state s [..., m] in [0, 1] from observations (P_hat, alpha_hat, beta_hat).
+
+    [alpha, beta] normalized by the failure bounds (``learner_input``, Section IV-C); with
+    ``state = "alpha_beta_p"`` (``QConfig.state``) also P_hat / 60 deg (the span of the tilt
+    range: P = 80 - a_tilt lies in [0, 60] deg), clipped to [0, 1].
+    """
+    s = learner_input(obs, params)
+    if state == "alpha_beta":
+        return s
+    lo, hi = params.tilt_range_deg
+    p = jnp.clip(obs[..., :1] / (jnp.asarray(hi) - jnp.asarray(lo)), 0.0, 1.0)
+    return jnp.concatenate([s, p.astype(s.dtype)], axis=-1)
+
+
+def reward_levels(params: EnvParams) -> tuple[Any, Any, Any, Any]:
+    """(goal, failure and step rewards, time limit in steps): what the returns are made of
+    (Table I), for ``qlearning.return_bounds``."""
+    return params.reward_goal, params.reward_failure, params.reward_step, params.t_max
 
 
 def start_pose(

@@ -5,7 +5,7 @@ eq. (15) discretized onto the action set. A Q-learner bootstrapped by pi can onl
 one action over another where their values differ, so the gap measured here, beside the RAN's
 error threshold and the step cost, says whether there is anything to learn. The probe:
 
-1. draws N start poses and rolls each out under pi (``envs.step``, no auto-reset);
+1. draws N start poses and rolls each out under pi (``docking.step``, no auto-reset);
 2. records the full ``EnvState`` at S times spread evenly over each episode (before its end);
 3. from every recorded state and for every action a: takes a for one step, then follows pi until
    the episode terminates or truncates (the env's own t counter keeps going), and sums
@@ -29,10 +29,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax import controllers, cpu_tuning, envs
-from qran_jax.atomic import atomic_dir
-from qran_jax.controllers import ControllerParams
-from qran_jax.envs import EnvParams, EnvState
+from qran_jax.run import cpu_tuning
+from qran_jax.run.atomic import atomic_dir
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import EnvParams, EnvState, controllers
+from qran_jax.tasks.docking.controllers import ControllerParams
 
 # fold_in tags that separate the probe's random streams: start poses, the prior's own episodes
 # (image noise), and the branches from the recorded states (shared by all actions: CRN).
@@ -75,7 +76,7 @@ def _step(key: jax.Array, state: EnvState, action: jax.Array, env_params: EnvPar
           actions: tuple[float, ...]) -> tuple[EnvState, jax.Array, jax.Array, jax.Array]:
     """One env step with action index ``action``: (state, reward, done, goal)."""
     v = jnp.asarray(actions, jnp.float32)[action]
-    _, state, reward, terminated, truncated, info = envs.step(key, state, v, env_params)
+    _, state, reward, terminated, truncated, info = docking.step(key, state, v, env_params)
     return state, reward, terminated | truncated, info["goal"]
 
 
@@ -171,7 +172,7 @@ def branch_return(noise_key: jax.Array, state: EnvState, first: jax.Array, env_p
 
 
 def trajectory_keys(key: jax.Array, i: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Trajectory ``i``'s keys: (its start pose's for ``envs.reset``, its image noise's).
+    """Trajectory ``i``'s keys: (its start pose's for ``docking.reset``, its image noise's).
 
     Step k of the prior's episode uses ``fold_in(noise_key, k)``.
     """
@@ -191,7 +192,7 @@ def _action_gaps(env_params: EnvParams, controller_params: ControllerParams,
     """The compiled probe (see ``action_gaps``)."""
     def trajectory(i: jax.Array):
         reset_key, noise_key = trajectory_keys(key, i)
-        _, state = envs.reset(reset_key, env_params)
+        _, state = docking.reset(reset_key, env_params)
         return prior_states(noise_key, state, states_per_trajectory, env_params,
                             controller_params, actions)
 

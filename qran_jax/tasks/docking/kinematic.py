@@ -1,6 +1,6 @@
 """Kinematic PeopleBot: the unicycle of eq. (14) and a slew-rate-limited pan-tilt head.
 
-The dynamics interface shared with ``qran_jax/envs/mjx_dynamics.py`` (SI units, see
+The dynamics interface shared with ``qran_jax/tasks/docking/mjx_dynamics.py`` (SI units, see
 docs/conventions.md)::
 
     init(params, pose) -> DynState          # pose [5] = (x m, y m, theta rad, pan rad, tilt rad)
@@ -24,11 +24,11 @@ from typing import TYPE_CHECKING, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from qran_jax.envs.geometry import head_limits, mount_camera_pose, wrap_angle
-from qran_jax.envs.lag import first_order
+from qran_jax.tasks.docking.geometry import head_limits, mount_camera_pose, wrap_angle
+from qran_jax.tasks.docking.lag import first_order
 
 if TYPE_CHECKING:
-    from qran_jax.envs.params import EnvParams
+    from qran_jax.tasks.docking.params import EnvParams
 
 
 class KinematicState(NamedTuple):

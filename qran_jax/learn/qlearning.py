@@ -18,13 +18,13 @@ any of them.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from qran_jax import envs, mlp_q, ran
-from qran_jax.validate import check_choice, check_int, check_range
+from qran_jax.base.validate import check_choice, check_int, check_range
+from qran_jax.learn import mlp_q, ran
 
 PRIORS = ("linear", "ran", "none")
 EPSILON_DECAYS = ("constant", "literal", "exponential")
@@ -157,21 +157,6 @@ def state_dim(config: QConfig) -> int:
 def input_dim(config: QConfig) -> int:
     """Input dimension of one Q-network: m + 1 for x = [s, u] ("joint"), m per action."""
     return state_dim(config) + (1 if config.q_form == "joint" else 0)
-
-
-def learner_state(config: QConfig, obs: jax.Array, env_params: envs.EnvParams) -> jax.Array:
-    """The learner's state s [..., m] in [0, 1] from observations (P_hat, alpha_hat, beta_hat).
-
-    [alpha, beta] normalized by the failure bounds (``envs.learner_input``, Section IV-C); with
-    ``state = "alpha_beta_p"`` also P_hat / 60 deg (the span of the tilt range: P = 80 - a_tilt
-    lies in [0, 60] deg), clipped to [0, 1].
-    """
-    s = envs.learner_input(obs, env_params)
-    if config.state == "alpha_beta":
-        return s
-    lo, hi = env_params.tilt_range_deg
-    p = jnp.clip(obs[..., :1] / (jnp.asarray(hi) - jnp.asarray(lo)), 0.0, 1.0)
-    return jnp.concatenate([s, p.astype(s.dtype)], axis=-1)
 
 
 def grid_centres(ran_config: ran.RANConfig, config: QConfig) -> tuple[jax.Array, jax.Array]:
@@ -366,7 +351,8 @@ def _geometric_sum(r: jax.Array, q: jax.Array) -> jax.Array:
                      jnp.where(r == 0.0, 0.0, jnp.sign(r) * jnp.inf))
 
 
-def return_bounds(config: QConfig, env_params: envs.EnvParams) -> tuple[jax.Array, jax.Array]:
+def return_bounds(config: QConfig, levels: tuple[Any, Any, Any, Any]
+                  ) -> tuple[jax.Array, jax.Array]:
     """The range [lo, hi] of the discounted returns the learner's Q-values estimate.
 
     The learner sees k r with k = ``reward_scale`` and r in {r_g (goal, terminal), r_f (failure,
@@ -392,17 +378,22 @@ def return_bounds(config: QConfig, env_params: envs.EnvParams) -> tuple[jax.Arra
     Defaults (t_max = 1000): [-0.3990, 1]; a time-out then a failure, -0.2 - 0.99 * 0.2 = -0.398,
     comes close. All of it times k. At gamma = 1 the geometric sums are infinite (bounds +-inf).
 
+    Args:
+      config: the learner's discount, reward scale and time-out reading.
+      levels: the task's (r_g, r_f, r_s, t_max): goal, failure and step rewards and the time
+        limit in steps (the docking task's: ``docking.reward_levels``).
+
     Returns:
       (lo, hi), float32 scalars, in the learner's (scaled) reward units.
     """
     k = config.reward_scale
-    r_g, r_f, r_s = (k * jnp.asarray(r, jnp.float32) for r in (
-        env_params.reward_goal, env_params.reward_failure, env_params.reward_step))
+    goal, failure, step, t_max = levels
+    r_g, r_f, r_s = (k * jnp.asarray(r, jnp.float32) for r in (goal, failure, step))
     gamma = jnp.asarray(config.gamma, jnp.float32)
     c = _geometric_sum(r_s, gamma)
     lo, hi = jnp.minimum(jnp.minimum(c, r_g), r_f), jnp.maximum(jnp.maximum(c, r_g), r_f)
     if config.timeout == "bootstrap":
-        repeat = gamma ** env_params.t_max
+        repeat = gamma ** t_max
         lo = lo + _geometric_sum(jnp.minimum(0.0, r_f - r_s), repeat)
         hi = hi + _geometric_sum(jnp.maximum(0.0, r_f - r_s), repeat)
     return lo, hi

@@ -3,7 +3,7 @@
 An evaluation episode is fixed by its run (config), its condition, the seed K, the shared start
 pose P and the controller C: the start pose comes from the root key (``agent.POSES``), the image
 noise from the seed's key (``agent.EVAL``), as in ``agent.evaluate``. ``replay`` runs that episode
-again with the same keys, the same ``envs.reset`` / ``envs.step`` and ``agent.controller_v_rot``,
+again with the same keys, the same ``docking.reset`` / ``docking.step`` and ``agent.controller_v_rot``,
 and keeps what ``evaluate`` throws away: the head, the camera pose, the inputs of each image and
 Q(s, u). For "qran" (and "ran") it needs the agent's nets: a run saves those of its trajectory
 seeds (metrics.npz's ``trajnet_*``, ``results.saved_net``); for other seeds, runs made before
@@ -13,7 +13,7 @@ shapes give the run's floats where an agent's floats depend on them (the CPU bac
 capacity 512). ``compare_with_run`` checks the replay against the run's metrics.npz;
 ``replay_checked`` falls back from the saved nets to the one agent, then to the run's batch.
 
-``camera_views`` recomputes each frame's image from ``envs.vision`` (the samples, their pixels,
+``camera_views`` recomputes each frame's image from ``docking.vision`` (the samples, their pixels,
 the dropped ones, the blob median, the edge fit of eqs. 16-17, the servo step of eqs. 18-19);
 ``frame_figure`` draws one frame (world from above, camera image, traces; optionally MuJoCo's
 own render of the scene) and ``write`` writes the animation (GIF, a PNG frame strip, or MP4).
@@ -40,10 +40,13 @@ import jax.numpy as jnp
 import matplotlib
 import numpy as np
 
-from qran_jax import agent, cpu_tuning, engine, envs, plots, qlearning, ran, results
-from qran_jax import config as cfg_mod
-from qran_jax.atomic import atomic_file
-from qran_jax.envs import vision
+from qran_jax.learn import qlearning, ran
+from qran_jax.run import agent, cpu_tuning, engine, results
+from qran_jax.run import config as cfg_mod
+from qran_jax.run.atomic import atomic_file
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import vision
+from qran_jax.viz import plots
 
 matplotlib.use("Agg")  # headless (plots sets it too); figures are never shown
 
@@ -62,9 +65,9 @@ FORMATS = (".gif", ".png", ".mp4")
 CHASSIS_HALF_WIDTH_M = 0.19
 TABLE_DEPTH_M = 0.8
 FOV_RAY_MM = 900.0  # length of the drawn field-of-view rays
-HEAD_CAMERA = "head"  # the head camera of assets/docking.xml (envs.mjx_dynamics.CAMERA)
-FAILURE_NAMES = {envs.FAIL_COLLISION: "table collision", envs.FAIL_LOST: "can lost",
-                 envs.FAIL_ALPHA: "|alpha_hat| > limit", envs.FAIL_BETA: "|beta_hat| > limit"}
+HEAD_CAMERA = "head"  # the head camera of assets/docking.xml (docking.mjx_dynamics.CAMERA)
+FAILURE_NAMES = {docking.FAIL_COLLISION: "table collision", docking.FAIL_LOST: "can lost",
+                 docking.FAIL_ALPHA: "|alpha_hat| > limit", docking.FAIL_BETA: "|beta_hat| > limit"}
 MUJOCO_HINT = ("set MUJOCO_GL=egl on a GPU host (NVIDIA driver with EGL), or MUJOCO_GL=osmesa "
                "with the Debian package libosmesa6 (apt-get install libosmesa6)")
 
@@ -227,7 +230,7 @@ class Episode(NamedTuple):
       actions: the action set, deg/s (``qlearning.actions``).
       steps: n, the episode's length in steps.
       success: it ended at the goal.
-      failure: the ``envs.FAIL_*`` code it ended on (0: goal, time-out or not ended).
+      failure: the ``docking.FAIL_*`` code it ended on (0: goal, time-out or not ended).
       truncated: it ended by the time-out (``t_max``).
       pose: [n+1, 5] true (x m, y m, theta rad, pan rad, tilt rad).
       obs: [n+1, 3] (P_hat, alpha_hat, beta_hat) deg, the observation the controller acts on.
@@ -240,7 +243,7 @@ class Episode(NamedTuple):
       px: [n+1, 2] the blob centre the environment keeps after the image, px.
     """
 
-    env: envs.EnvParams
+    env: docking.EnvParams
     controller: str
     actions: tuple[float, ...]
     steps: int
@@ -268,16 +271,16 @@ def episode_keys(setup: agent.Setup, pose_id: jax.Array) -> tuple[jax.Array, jax
     return pose_key, noise_key
 
 
-def _frame_state(env: envs.EnvParams, state: envs.EnvState, obs: jax.Array,
+def _frame_state(env: docking.EnvParams, state: docking.EnvState, obs: jax.Array,
                  key: jax.Array) -> dict[str, jax.Array]:
     """What a frame draws of an env state: pose, camera pose, blob centre, obs, image key."""
-    dynm = envs.dynamics_module(env)
+    dynm = docking.dynamics_module(env)
     pos, rot = dynm.camera_pose(env, state.dyn)
     return dict(pose=dynm.pose(env, state.dyn), cam_pos=pos, cam_R=rot, px=state.prev_px,
                 obs=obs, image_key=jax.random.key_data(key))
 
 
-def _newest_beta(env: envs.EnvParams, state: envs.EnvState) -> jax.Array:
+def _newest_beta(env: docking.EnvParams, state: docking.EnvState) -> jax.Array:
     """The sensor's last beta_hat, deg: what a frame without two red pixels keeps (core.step)."""
     return state.pending[-1][2] if env.latency_steps else state.obs[2]
 
@@ -299,18 +302,18 @@ def _replay_arrays(setup: agent.Setup, net: Any, prior_net: Any, pose_id: jax.Ar
     c = setup.cond
     env = c.env
     pose_key, noise_key = episode_keys(setup, pose_id)
-    obs, state = envs.reset(pose_key, env)
-    # envs.reset draws the start pose and the first image from split(pose key) (core.reset).
+    obs, state = docking.reset(pose_key, env)
+    # docking.reset draws the start pose and the first image from split(pose key) (core.reset).
     first = dict(_frame_state(env, state, obs, jax.random.split(pose_key)[1]),
                  prev_px=vision.image_center(env), prev_beta=jnp.zeros((), obs.dtype))
 
     def body(carry, t):
         obs, state, done = carry
         v = agent.controller_v_rot(setup, net, prior_net, obs, which)
-        q = (qlearning.q_values(c.ran, net, c.q, qlearning.learner_state(c.q, obs, env))
+        q = (qlearning.q_values(c.ran, net, c.q, docking.learner_state(obs, env, c.q.state))
              if which == "qran" else jnp.zeros((0,), obs.dtype))
         key = jax.random.fold_in(noise_key, t)
-        obs2, state2, _, term, trunc, info = envs.step(key, state, v, env)
+        obs2, state2, _, term, trunc, info = docking.step(key, state, v, env)
         live = ~done
         row = dict(_frame_state(env, state2, obs2, key), prev_px=state.prev_px,
                    prev_beta=_newest_beta(env, state), v_rot=v, q=q, goal=info["goal"],
@@ -575,11 +578,11 @@ def replay_checked(source: Source, choice: Choice, batch: str = "auto",
 
 
 # ---------------------------------------------------------------------------------------------
-# The camera's view of each frame (envs.vision).
+# The camera's view of each frame (docking.vision).
 
 
 class CameraViews(NamedTuple):
-    """Each frame's image, [F, ...] arrays in pixels (u right, v down), from ``envs.vision``.
+    """Each frame's image, [F, ...] arrays in pixels (u right, v down), from ``docking.vision``.
 
     ``*_uv`` is the true projection of the samples (no noise); ``*_px`` the detected pixel index
     (noise, quantization); ``*_kept`` the samples detected; ``*_dropped`` those in the image but
@@ -608,13 +611,13 @@ class CameraViews(NamedTuple):
     servo: np.ndarray
 
 
-def _inside(params: envs.EnvParams, uv: jax.Array) -> jax.Array:
+def _inside(params: docking.EnvParams, uv: jax.Array) -> jax.Array:
     size = jnp.array([params.camera_width, params.camera_height], uv.dtype)
     return jnp.all((uv >= 0) & (uv < size), axis=-1)
 
 
 @cpu_tuning.jit
-def _camera_views(params: envs.EnvParams, keys: jax.Array, cam_pos: jax.Array, cam_R: jax.Array,
+def _camera_views(params: docking.EnvParams, keys: jax.Array, cam_pos: jax.Array, cam_R: jax.Array,
                   prev_px: jax.Array, prev_beta: jax.Array) -> CameraViews:
     """``vision.sense_camera``'s steps for every frame, keeping the intermediate quantities."""
     n_can = params.n_can_heights * params.n_can_angles
@@ -738,7 +741,7 @@ class _World:
         ax.set_title("world from above", fontsize=9)
         ax.legend(loc="upper left", fontsize=5.5, ncols=3, framealpha=0.7)
         ax.grid(alpha=0.3)
-        self.errors = np.asarray(jax.vmap(lambda q: envs.grasp_errors(env, q))(
+        self.errors = np.asarray(jax.vmap(lambda q: docking.grasp_errors(env, q))(
             jnp.asarray(episode.pose)))
         self.dynamic = [self.path, self.fov, self.body, self.heading, self.gripper, self.goal_box,
                         self.text]
@@ -1035,7 +1038,7 @@ _PROBE = ("import sys, mujoco; m = mujoco.MjModel.from_xml_path(sys.argv[1]); "
 
 
 def _scene_path() -> Path:
-    """assets/docking.xml, the MJX scene (``envs.mjx_dynamics.XML_PATH``), found without
+    """assets/docking.xml, the MJX scene (``docking.mjx_dynamics.XML_PATH``), found without
     importing mujoco: with a ``MUJOCO_GL`` whose library is missing, ``import mujoco`` fails."""
     return Path(vision.__file__).parent / "assets" / "docking.xml"
 

@@ -20,8 +20,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from qran_jax import controllers, envs, qlearning, ran
-from qran_jax.config import Config, SupervisedConfig
+from qran_jax.learn import qlearning, ran
+from qran_jax.run.config import Config, SupervisedConfig
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import controllers
 
 # fold_in tags that separate the random streams of one seed.
 TRAIN, DEMO, EVAL, POSES, FIRST_RESET, DEMO_RESET, Q_INIT = 0, 1, 2, 3, 4, 5, 6
@@ -31,7 +33,7 @@ TRAJ_FIELDS = ("x_mm", "y_mm", "theta_deg", "alpha_deg", "beta_deg", "v_rot_deg_
 class Condition(NamedTuple):
     """The parameters of one experimental condition (the sweepable sections of a config)."""
 
-    env: envs.EnvParams
+    env: docking.EnvParams
     ran: ran.RANConfig
     q: qlearning.QConfig
     supervised: SupervisedConfig
@@ -86,6 +88,11 @@ class Agent(NamedTuple):
     health: qlearning.HealthLog
 
 
+def return_bounds(cond: Condition) -> tuple[jax.Array, jax.Array]:
+    """``qlearning.return_bounds`` of the condition's learner on its task."""
+    return qlearning.return_bounds(cond.q, docking.reward_levels(cond.env))
+
+
 def needs_supervised(cond: Condition, evaluated: tuple[str, ...]) -> bool:
     """Whether the supervised RAN controller must be trained: it is the prior or is evaluated."""
     return cond.q.prior == "ran" or "ran" in evaluated
@@ -128,7 +135,7 @@ def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward
     Returns:
       (net, ``qlearning.LearnInfo``).
     """
-    s_next = qlearning.learner_state(c.q, obs_next, c.env)
+    s_next = docking.learner_state(obs_next, c.env, c.q.state)
     terminal = term | (trunc & (c.q.timeout == "terminal"))
     net, linfo = qlearning.learn(c.ran, c.q, net, s, a, reward, s_next, terminal)
     if c.ran.decay_unit == "external":
@@ -141,7 +148,7 @@ class PendingReset(NamedTuple):
     """An agent step's episode end, whose reset ``advance`` leaves to ``reset_done``."""
 
     done: jax.Array  # the episode ended at this step (never for a frozen agent)
-    key: jax.Array  # the reset's key (``envs.split_step_key``)
+    key: jax.Array  # the reset's key (``docking.split_step_key``)
 
 
 def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
@@ -155,8 +162,8 @@ def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
 
 
 def reset_done(setup: Setup, agent: Agent, pending: PendingReset) -> Agent:
-    """The agent with a fresh episode (``envs.reset_where``) if its last step ended one."""
-    obs, env_state = envs.reset_where(pending.done, pending.key, agent.obs, agent.env_state,
+    """The agent with a fresh episode (``docking.reset_where``) if its last step ended one."""
+    obs, env_state = docking.reset_where(pending.done, pending.key, agent.obs, agent.env_state,
                                       setup.cond.env)
     return agent._replace(obs=obs, env_state=env_state)
 
@@ -171,7 +178,7 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
     c = setup.cond
     key = jax.random.fold_in(jax.random.fold_in(setup.key, TRAIN), agent.steps)
     k_act, k_env = jax.random.split(key)
-    s = qlearning.learner_state(c.q, agent.obs, c.env)
+    s = docking.learner_state(agent.obs, c.env, c.q.state)
     q = qlearning.q_values(c.ran, agent.net, c.q, s)
     n_eps = agent.episode if c.q.epsilon_unit == "episode" else agent.steps
     eps = qlearning.exploration_rate(c.q, n_eps)
@@ -179,12 +186,12 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
         k_act, _prior_action(c, agent.prior_net, agent.obs, q), eps, len(c.q.actions)
     )
     v_rot = jnp.asarray(c.q.actions)[a]
-    k_step, k_reset = envs.split_step_key(k_env)
-    obs, env_state, reward, term, trunc, info = envs.step(k_step, agent.env_state, v_rot, c.env)
+    k_step, k_reset = docking.split_step_key(k_env)
+    obs, env_state, reward, term, trunc, info = docking.step(k_step, agent.env_state, v_rot, c.env)
     done = term | trunc
     net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc)
     health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
-                                     qlearning.return_bounds(c.q, c.env))
+                                     return_bounds(c))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
     ep_return = agent.ep_return + reward
     new = Agent(
@@ -212,13 +219,13 @@ def collect_demo(setup: Setup) -> tuple[jax.Array, jax.Array]:
     """
     c = setup.cond
     key = jax.random.fold_in(setup.key, DEMO)
-    obs, state = envs.reset(jax.random.fold_in(setup.key, DEMO_RESET), c.env)
+    obs, state = docking.reset(jax.random.fold_in(setup.key, DEMO_RESET), c.env)
 
     def body(carry, t):
         obs, state = carry
         v = controllers.linear(obs, c.controller)
-        sample = (envs.learner_input(obs, c.env), v / c.supervised.output_scale)
-        obs, state, *_ = envs.auto_reset_step(jax.random.fold_in(key, t), state, v, c.env)
+        sample = (docking.learner_input(obs, c.env), v / c.supervised.output_scale)
+        obs, state, *_ = docking.auto_reset_step(jax.random.fold_in(key, t), state, v, c.env)
         return (obs, state), sample
 
     _, (xs, ys) = jax.lax.scan(body, (obs, state), jnp.arange(c.supervised.demo_steps))
@@ -237,7 +244,7 @@ def supervised_net(setup: Setup, needed: bool) -> ran.RANState:
 
 def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
     """A fresh learner: Q = 0 everywhere (an empty RAN, K = 0, Section III), first start pose."""
-    obs, env_state = envs.reset(jax.random.fold_in(setup.key, FIRST_RESET), setup.cond.env)
+    obs, env_state = docking.reset(jax.random.fold_in(setup.key, FIRST_RESET), setup.cond.env)
     zeros = lambda dt: jnp.zeros((n_episodes,), dt)  # noqa: E731
     log = EpisodeLog(zeros(bool), zeros(jnp.int32), zeros(jnp.float32), zeros(jnp.int32),
                      zeros(jnp.int32), zeros(bool), zeros(bool))
@@ -264,7 +271,7 @@ def controller_v_rot(setup: Setup, net, prior_net, obs: jax.Array, which: str) -
     """Rotational velocity (deg/s) of evaluated controller ``which`` ("linear", "ran", "qran")."""
     c = setup.cond
     if which == "qran":
-        q = qlearning.q_values(c.ran, net, c.q, qlearning.learner_state(c.q, obs, c.env))
+        q = qlearning.q_values(c.ran, net, c.q, docking.learner_state(obs, c.env, c.q.state))
         return jnp.asarray(c.q.actions)[qlearning.greedy_action(q)]
     return prior_v_rot(c, prior_net, obs, which)
 
@@ -283,7 +290,7 @@ def eval_start(setup: Setup, pose_id: jax.Array) -> EvalCarry:
     """The start of a greedy evaluation episode from shared start pose ``pose_id``: the pose
     depends on the root key alone (every seed sees the same poses), the noise on the seed's."""
     pose_key = jax.random.fold_in(jax.random.fold_in(setup.root, POSES), pose_id)
-    obs, state = envs.reset(pose_key, setup.cond.env)
+    obs, state = docking.reset(pose_key, setup.cond.env)
     zero = jnp.zeros((), jnp.int32)
     return EvalCarry(obs, state, jnp.zeros((), bool), Outcome(jnp.zeros((), bool), zero, zero),
                      jax.random.fold_in(jax.random.fold_in(setup.key, EVAL), pose_id))
@@ -303,7 +310,7 @@ def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
     obs, state, done, out, noise_key = carry
     v = jax.lax.switch(index, [functools.partial(controller_v_rot, which=n) for n in names],
                        setup, net, prior_net, obs)
-    obs2, state2, _, term, trunc, info = envs.step(jax.random.fold_in(noise_key, t), state, v,
+    obs2, state2, _, term, trunc, info = docking.step(jax.random.fold_in(noise_key, t), state, v,
                                                    setup.cond.env)
     row = jnp.stack([info["x"] * 1e3, info["y"] * 1e3, info["theta"], obs2[1], obs2[2], v])
     live = ~done

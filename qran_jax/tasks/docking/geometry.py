@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 if TYPE_CHECKING:
-    from qran_jax.envs.params import EnvParams
+    from qran_jax.tasks.docking.params import EnvParams
 
 
 def wrap_angle(a: jax.Array) -> jax.Array:

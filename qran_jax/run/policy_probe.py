@@ -2,7 +2,7 @@
 
 Q(s, u) = w^T phi([s, u]) + b (eq. 2) is evaluated for every action u of the set A on an
 ``n_grid x n_grid`` grid of (alpha_hat, beta_hat) spanning the failure bounds, with the inputs
-normalized exactly as the learner sees them (``envs.learner_input``). The greedy action (eq. 4)
+normalized exactly as the learner sees them (``docking.learner_input``). The greedy action (eq. 4)
 is compared with the prior's action, the linear controller of eq. (15) discretized onto A
 (``controllers.to_discrete``). ``health`` gathers the learner's health measures (centres outside
 the input box, Q values outside the reachable return range, max |Q|, insertions at failures) and
@@ -17,13 +17,15 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from qran_jax import controllers, envs, qlearning, ran
+from qran_jax.learn import qlearning, ran
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking import controllers
 
 GRID = 41  # grid nodes per axis of the engine's probe (odd: alpha = beta = 0 is a node)
 P_SLICES = 5  # P_hat slices of the health grid when P_hat is in the learner's state
 
 
-def grid_axes(env_params: envs.EnvParams, n_grid: int) -> tuple[jax.Array, jax.Array]:
+def grid_axes(env_params: docking.EnvParams, n_grid: int) -> tuple[jax.Array, jax.Array]:
     """The probe grid's axes, deg: ``n_grid`` points spanning each failure bound.
 
     Returns:
@@ -40,23 +42,23 @@ def _obs(alpha_deg: jax.Array, beta_deg: jax.Array) -> jax.Array:
     return jnp.stack([jnp.zeros_like(alpha_deg), alpha_deg, beta_deg], axis=-1)
 
 
-def _grid_obs(env_params: envs.EnvParams, n_grid: int) -> jax.Array:
+def _grid_obs(env_params: docking.EnvParams, n_grid: int) -> jax.Array:
     """[G, G, 3] observations of the grid (axis 0 alpha, axis 1 beta)."""
     alpha, beta = grid_axes(env_params, n_grid)
     return _obs(alpha[:, None], beta[None, :])
 
 
 def q_at(ran_config: ran.RANConfig, net: ran.RANState, q_config: qlearning.QConfig,
-         env_params: envs.EnvParams, obs: jax.Array) -> jax.Array:
+         env_params: docking.EnvParams, obs: jax.Array) -> jax.Array:
     """Q(s, u) for every u in A (eq. 2) at observations ``obs`` [..., 3] (deg); returns [..., A]."""
-    s = qlearning.learner_state(q_config, obs, env_params)
+    s = docking.learner_state(obs, env_params, q_config.state)
     flat = s.reshape(-1, s.shape[-1])
     q = jax.vmap(lambda x: qlearning.q_values(ran_config, net, q_config, x))(flat)
     return q.reshape(s.shape[:-1] + (len(q_config.actions),))
 
 
 def q_grid(ran_config: ran.RANConfig, net: ran.RANState, q_config: qlearning.QConfig,
-           env_params: envs.EnvParams, n_grid: int = GRID
+           env_params: docking.EnvParams, n_grid: int = GRID
            ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Q(s, u) (eq. 2: w^T phi([s, u]) + b) for every action on the (alpha_hat, beta_hat) grid.
 
@@ -87,14 +89,14 @@ def prior_actions(controller_params: controllers.ControllerParams, q_config: qle
 
 
 def prior_map(controller_params: controllers.ControllerParams, q_config: qlearning.QConfig,
-              env_params: envs.EnvParams, n_grid: int = GRID) -> jax.Array:
+              env_params: docking.EnvParams, n_grid: int = GRID) -> jax.Array:
     """[G, G] int32 prior action index (eq. 15, discretized) on the grid of ``q_grid``."""
     alpha, beta = grid_axes(env_params, n_grid)
     return prior_actions(controller_params, q_config, alpha[:, None], beta[None, :])
 
 
 def agreement(ran_config: ran.RANConfig, net: ran.RANState, q_config: qlearning.QConfig,
-              env_params: envs.EnvParams, controller_params: controllers.ControllerParams,
+              env_params: docking.EnvParams, controller_params: controllers.ControllerParams,
               alpha_deg: jax.Array, beta_deg: jax.Array, mask: jax.Array) -> jax.Array:
     """Share of visited states where the greedy action (eq. 4) equals the prior's (eq. 15).
 
@@ -117,7 +119,7 @@ def centres_outside_box(ran_config: ran.RANConfig, net: qlearning.QNet,
                         q_config: qlearning.QConfig | None = None) -> jax.Array:
     """Share of the active neurons whose centre has a coordinate outside the input box [0, 1]^D.
 
-    Learner inputs are clipped to [0, 1] (``envs.learner_input``) and actions normalized to it,
+    Learner inputs are clipped to [0, 1] (``docking.learner_input``) and actions normalized to it,
     so such a centre has drifted (eq. 10's centre update) out of the region samples come from.
     With one RAN per action the share is over the neurons of all of them. ``ran_config`` is
     taken for uniformity with the other probes (the centres carry D).
@@ -133,7 +135,7 @@ def centres_outside_box(ran_config: ran.RANConfig, net: qlearning.QNet,
     return (jnp.sum(outside) / jnp.maximum(jnp.sum(net.count), 1)).astype(jnp.float32)
 
 
-def _health_obs(q_config: qlearning.QConfig, env_params: envs.EnvParams,
+def _health_obs(q_config: qlearning.QConfig, env_params: docking.EnvParams,
                 n_grid: int) -> jax.Array:
     """[R, G, 3] observations (deg) of the health grid: the Q grid's, at every P_hat slice."""
     obs = _grid_obs(env_params, n_grid)
@@ -146,7 +148,7 @@ def _health_obs(q_config: qlearning.QConfig, env_params: envs.EnvParams,
 
 
 def q_health(ran_config: ran.RANConfig, net: qlearning.QNet, q_config: qlearning.QConfig,
-             env_params: envs.EnvParams, n_grid: int = GRID) -> tuple[jax.Array, jax.Array]:
+             env_params: docking.EnvParams, n_grid: int = GRID) -> tuple[jax.Array, jax.Array]:
     """Max |Q(s, u)| and the share of Q(s, u) outside the return range, on the probe grid.
 
     The grid is ``q_grid``'s (every action, ``P_SLICES`` slices of P_hat if it is in the state),
@@ -156,7 +158,7 @@ def q_health(ran_config: ran.RANConfig, net: qlearning.QNet, q_config: qlearning
       (max_abs_q, share_outside), float32 scalars: NaN max if some Q is not finite;
       ``qlearning.outside_range`` of ``qlearning.return_bounds`` decides "outside".
     """
-    lo, hi = qlearning.return_bounds(q_config, env_params)
+    lo, hi = qlearning.return_bounds(q_config, docking.reward_levels(env_params))
 
     def row(obs_row):
         q = q_at(ran_config, net, q_config, env_params, obs_row)
@@ -169,7 +171,7 @@ def q_health(ran_config: ran.RANConfig, net: qlearning.QNet, q_config: qlearning
 
 
 def health(ran_config: ran.RANConfig, net: qlearning.QNet, q_config: qlearning.QConfig,
-           env_params: envs.EnvParams, train: qlearning.HealthLog,
+           env_params: docking.EnvParams, train: qlearning.HealthLog,
            n_grid: int = GRID) -> dict[str, jax.Array]:
     """The health measures of one trained learner and their flags.
 
@@ -187,7 +189,7 @@ def health(ran_config: ran.RANConfig, net: qlearning.QNet, q_config: qlearning.Q
       max(|lo|, |hi|) plus the tolerance, or not finite), ``flag_no_failure_insertion`` (a
       growing RAN met failures but inserted no neuron at any of them; never for the baselines).
     """
-    lo, hi = qlearning.return_bounds(q_config, env_params)
+    lo, hi = qlearning.return_bounds(q_config, docking.reward_levels(env_params))
     max_q, share = q_health(ran_config, net, q_config, env_params, n_grid)
     limit = jnp.maximum(jnp.abs(lo), jnp.abs(hi)) + qlearning.RANGE_TOL * (hi - lo)
     grows = q_config.approximator == "ran" and ran_config.growth == "ran"

@@ -24,11 +24,11 @@ from typing import Any
 
 import jax
 
-from qran_jax import qlearning, ran
-from qran_jax.controllers import ControllerParams
-from qran_jax.envs import EnvParams
-from qran_jax.envs.profiles import DEFAULT_PROFILE, PROFILES
-from qran_jax.validate import check_choice, check_int, check_range
+from qran_jax.base.validate import check_choice, check_int, check_range
+from qran_jax.learn import qlearning, ran
+from qran_jax.tasks.docking import EnvParams
+from qran_jax.tasks.docking.controllers import ControllerParams
+from qran_jax.tasks.docking.profiles import DEFAULT_PROFILE, PROFILES
 
 CONTROLLERS = ("linear", "ran", "qran")
 INT_RANGE = (-(2**31), 2**31 - 1)  # every integer field ends up in an int32 array or a shape

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from qran_jax.validate import check_choice, check_int, check_range
+from qran_jax.base.validate import check_choice, check_int, check_range
 
 BASES = ("gaussian", "quadratic")
 WIDTH_FORMS = ("eq1", "eq7")

@@ -33,8 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from qran_jax import cpu_target, stats
-from qran_jax.calibration import PAPER_LINEAR, PAPER_RAN, PaperResult, clopper_pearson
+from qran_jax.base import stats
+from qran_jax.run import cpu_target
+from qran_jax.study.calibration import PAPER_LINEAR, PAPER_RAN, PaperResult, clopper_pearson
 
 LEVEL = 0.95
 N_BOOT = stats.N_BOOT  # bootstrap resamples (2000)

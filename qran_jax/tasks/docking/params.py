@@ -2,7 +2,7 @@
 
 Every number here, its unit and its source is listed in ``docs/simulation.md``. Numeric fields are
 pytree leaves (so a sweep can ``vmap`` over them); the strings that pick an implementation and the
-integers that set array shapes or loop bounds are static (``meta``), as in ``qran_jax/ran.py``.
+integers that set array shapes or loop bounds are static (``meta``), as in ``qran_jax/learn/ran.py``.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from qran_jax.validate import check_choice, check_int, check_range
+from qran_jax.base.validate import check_choice, check_int, check_range
 
 DYNAMICS = ("kinematic", "mjx")
 SENSINGS = ("ideal", "camera")

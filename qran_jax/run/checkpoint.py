@@ -31,7 +31,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from qran_jax.config import ConfigError
+from qran_jax.run.config import ConfigError
 
 FORMAT = 1
 STATE = "state.npz"
@@ -168,7 +168,8 @@ def versions() -> dict[str, str]:
     ``cpu_target`` key is too: another instruction set or jaxlib rounds float32 sums otherwise
     (README, "Reproducibility").
     """
-    from qran_jax import __version__, cpu_target
+    from qran_jax import __version__
+    from qran_jax.run import cpu_target
 
     out = {"qran_jax": __version__, "jax": jax.__version__, "backend": jax.default_backend(),
            "devices": str(jax.device_count())}

@@ -1,0 +1,1 @@
+"""The ground layer: checks and statistics that know nothing of learners, tasks or runs."""

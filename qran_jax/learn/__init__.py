@@ -1,0 +1,1 @@
+"""Learners: the function approximators (RAN, MLP) and the Q-learning rule (Section III)."""

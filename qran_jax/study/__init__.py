@@ -1,0 +1,1 @@
+"""Turning runs into science: Section V's claims, verdicts, studies, calibration, probes."""

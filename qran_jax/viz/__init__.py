@@ -1,0 +1,1 @@
+"""Pictures: figures of runs and reports (``plots``) and replayed episodes (``render``)."""
