@@ -335,7 +335,7 @@ def _run_experiment(program, exp: Experiment, verbose: bool = False):
         done_before += len(group.indices) * ex.seeds * ex.train_episodes
         steps_before += int(res.log.steps.sum())
         per_cond.update(engine.split_group(res, group, ex))  # the assembly Program.run uses
-    results = engine.assemble(per_cond, program.labels, ex.controllers)
+    results = engine.assemble(per_cond, program.labels, ex.controllers, program.traj_fields)
     return results, {"wall_s": time.perf_counter() - start, "groups": groups}
 
 

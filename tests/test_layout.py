@@ -121,10 +121,19 @@ def test_imports_stack_one_way():
     }
     for module, forbidden in within.items():
         assert not graph[module] & forbidden, (module, graph[module] & forbidden)
+    shared = {"qran_jax.base.validate", "qran_jax.tasks", "qran_jax.tasks.protocol"}
     for module in ("qran_jax.tasks.docking.core", "qran_jax.tasks.docking.vision",
                    "qran_jax.tasks.docking.kinematic"):
-        assert all(d.startswith("qran_jax.tasks.docking") or d == "qran_jax.base.validate"
+        assert all(d.startswith("qran_jax.tasks.docking") or d in shared
                    for d in graph[module]), module
+    assert graph["qran_jax.tasks.protocol"] == set()  # what any task implements: no task in it
+
+
+def test_the_agent_and_the_engine_know_no_task_but_through_the_protocol():
+    graph = import_graph()
+    for module in ("qran_jax.run.agent", "qran_jax.run.engine"):
+        named = {d for d in graph[module] if d.startswith("qran_jax.tasks.")}
+        assert named <= {"qran_jax.tasks.protocol"}, (module, named)
 
 
 def test_flat_names_of_the_last_release_resolve_with_a_warning():

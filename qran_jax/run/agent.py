@@ -20,25 +20,24 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from qran_jax import tasks
 from qran_jax.learn import qlearning, ran
 from qran_jax.run.config import Config, SupervisedConfig
-from qran_jax.tasks import docking
-from qran_jax.tasks.docking import controllers
+from qran_jax.tasks import protocol
 
 # fold_in tags that separate the random streams of one seed.
 TRAIN, DEMO, EVAL, POSES, FIRST_RESET, DEMO_RESET, Q_INIT = 0, 1, 2, 3, 4, 5, 6
-TRAJ_FIELDS = ("x_mm", "y_mm", "theta_deg", "alpha_deg", "beta_deg", "v_rot_deg_s")
 
 
 class Condition(NamedTuple):
     """The parameters of one experimental condition (the sweepable sections of a config)."""
 
-    env: docking.EnvParams
+    env: Any  # the task's parameters (``[env]``; their ``task`` names the task)
     ran: ran.RANConfig
     q: qlearning.QConfig
     supervised: SupervisedConfig
     supervised_ran: ran.RANConfig
-    controller: controllers.ControllerParams
+    controller: Any  # the task's prior-controller parameters ([controller])
 
 
 def condition_of(config: Config) -> Condition:
@@ -88,9 +87,19 @@ class Agent(NamedTuple):
     health: qlearning.HealthLog
 
 
+def task_of(cond: Condition) -> protocol.Task:
+    """The task of ``cond`` (its ``[env] task``; static: a compiled program has one)."""
+    return tasks.get(cond.env.task)
+
+
 def return_bounds(cond: Condition) -> tuple[jax.Array, jax.Array]:
     """``qlearning.return_bounds`` of the condition's learner on its task."""
-    return qlearning.return_bounds(cond.q, docking.reward_levels(cond.env))
+    return qlearning.return_bounds(cond.q, task_of(cond).reward_levels(cond.env))
+
+
+def learner_state(cond: Condition, obs: jax.Array) -> jax.Array:
+    """The learner's state from an observation (the task's box, ``QConfig.state``'s form)."""
+    return task_of(cond).learner_state(obs, cond.env, cond.q.state)
 
 
 def needs_supervised(cond: Condition, evaluated: tuple[str, ...]) -> bool:
@@ -98,21 +107,19 @@ def needs_supervised(cond: Condition, evaluated: tuple[str, ...]) -> bool:
     return cond.q.prior == "ran" or "ran" in evaluated
 
 
-def prior_v_rot(cond: Condition, prior_net: ran.RANState, obs: jax.Array, which: str) -> jax.Array:
-    """The continuous rotational velocity (deg/s) of the "linear" or supervised "ran" controller."""
-    if which == "ran":
-        return controllers.supervised_ran(
-            cond.supervised_ran, prior_net, obs, cond.env, cond.supervised.output_scale
-        )
-    return controllers.linear(obs, cond.controller)
+def prior_action_value(cond: Condition, prior_net: ran.RANState, obs: jax.Array,
+                       which: str) -> jax.Array:
+    """The continuous action of the task's prior controller ``which`` (docking: "linear" or the
+    supervised "ran", a rotational velocity in deg/s)."""
+    return task_of(cond).prior(which, cond, prior_net, obs)
 
 
 def _prior_action(cond: Condition, prior_net, obs, q: jax.Array) -> jax.Array:
     """The behaviour policy's non-random action (eq. 3), an index into the action set."""
     if cond.q.prior == "none":
         return qlearning.greedy_action(q)
-    v = prior_v_rot(cond, prior_net, obs, cond.q.prior)
-    return controllers.to_discrete(v, jnp.asarray(cond.q.actions))
+    v = prior_action_value(cond, prior_net, obs, cond.q.prior)
+    return task_of(cond).nearest(v, jnp.asarray(cond.q.actions))
 
 
 def _log_episode(agent: Agent, done, success, stats: qlearning.NetStats,
@@ -135,7 +142,7 @@ def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward
     Returns:
       (net, ``qlearning.LearnInfo``).
     """
-    s_next = docking.learner_state(obs_next, c.env, c.q.state)
+    s_next = learner_state(c, obs_next)
     terminal = term | (trunc & (c.q.timeout == "terminal"))
     net, linfo = qlearning.learn(c.ran, c.q, net, s, a, reward, s_next, terminal)
     if c.ran.decay_unit == "external":
@@ -148,7 +155,7 @@ class PendingReset(NamedTuple):
     """An agent step's episode end, whose reset ``advance`` leaves to ``reset_done``."""
 
     done: jax.Array  # the episode ended at this step (never for a frozen agent)
-    key: jax.Array  # the reset's key (``docking.split_step_key``)
+    key: jax.Array  # the reset's key (``protocol.split_step_key``)
 
 
 def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
@@ -162,9 +169,9 @@ def train_step(setup: Setup, agent: Agent, n_episodes: int) -> Agent:
 
 
 def reset_done(setup: Setup, agent: Agent, pending: PendingReset) -> Agent:
-    """The agent with a fresh episode (``docking.reset_where``) if its last step ended one."""
-    obs, env_state = docking.reset_where(pending.done, pending.key, agent.obs, agent.env_state,
-                                      setup.cond.env)
+    """The agent with a fresh episode (``protocol.reset_where``) if its last step ended one."""
+    obs, env_state = protocol.reset_where(task_of(setup.cond).reset, pending.done, pending.key,
+                                          agent.obs, agent.env_state, setup.cond.env)
     return agent._replace(obs=obs, env_state=env_state)
 
 
@@ -178,16 +185,17 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
     c = setup.cond
     key = jax.random.fold_in(jax.random.fold_in(setup.key, TRAIN), agent.steps)
     k_act, k_env = jax.random.split(key)
-    s = docking.learner_state(agent.obs, c.env, c.q.state)
+    task = task_of(c)
+    s = learner_state(c, agent.obs)
     q = qlearning.q_values(c.ran, agent.net, c.q, s)
     n_eps = agent.episode if c.q.epsilon_unit == "episode" else agent.steps
     eps = qlearning.exploration_rate(c.q, n_eps)
     a = qlearning.behaviour_action(
         k_act, _prior_action(c, agent.prior_net, agent.obs, q), eps, len(c.q.actions)
     )
-    v_rot = jnp.asarray(c.q.actions)[a]
-    k_step, k_reset = docking.split_step_key(k_env)
-    obs, env_state, reward, term, trunc, info = docking.step(k_step, agent.env_state, v_rot, c.env)
+    k_step, k_reset = protocol.split_step_key(k_env)
+    obs, env_state, reward, term, trunc, info = task.step(k_step, agent.env_state,
+                                                          task.action(c.q.actions, a), c.env)
     done = term | trunc
     net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc)
     health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
@@ -212,24 +220,11 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
 
 
 def collect_demo(setup: Setup) -> tuple[jax.Array, jax.Array]:
-    """Records (learner input, v_rot / scale) under the linear controller (Section V-B).
-
-    Returns:
-      xs: [demo_steps, 2] normalized (alpha, beta); ys: [demo_steps] v_rot / output_scale.
-    """
-    c = setup.cond
-    key = jax.random.fold_in(setup.key, DEMO)
-    obs, state = docking.reset(jax.random.fold_in(setup.key, DEMO_RESET), c.env)
-
-    def body(carry, t):
-        obs, state = carry
-        v = controllers.linear(obs, c.controller)
-        sample = (docking.learner_input(obs, c.env), v / c.supervised.output_scale)
-        obs, state, *_ = docking.auto_reset_step(jax.random.fold_in(key, t), state, v, c.env)
-        return (obs, state), sample
-
-    _, (xs, ys) = jax.lax.scan(body, (obs, state), jnp.arange(c.supervised.demo_steps))
-    return xs, ys
+    """The supervised prior's (input, target) samples: the task's ``demonstration`` (docking:
+    under the linear controller, Section V-B) from this seed's DEMO streams."""
+    return task_of(setup.cond).demonstration(jax.random.fold_in(setup.key, DEMO),
+                                             jax.random.fold_in(setup.key, DEMO_RESET),
+                                             setup.cond)
 
 
 def supervised_net(setup: Setup, needed: bool) -> ran.RANState:
@@ -244,7 +239,8 @@ def supervised_net(setup: Setup, needed: bool) -> ran.RANState:
 
 def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
     """A fresh learner: Q = 0 everywhere (an empty RAN, K = 0, Section III), first start pose."""
-    obs, env_state = docking.reset(jax.random.fold_in(setup.key, FIRST_RESET), setup.cond.env)
+    obs, env_state = task_of(setup.cond).reset(jax.random.fold_in(setup.key, FIRST_RESET),
+                                               setup.cond.env)
     zeros = lambda dt: jnp.zeros((n_episodes,), dt)  # noqa: E731
     log = EpisodeLog(zeros(bool), zeros(jnp.int32), zeros(jnp.float32), zeros(jnp.int32),
                      zeros(jnp.int32), zeros(bool), zeros(bool))
@@ -267,13 +263,14 @@ class Outcome(NamedTuple):
     failure: jax.Array
 
 
-def controller_v_rot(setup: Setup, net, prior_net, obs: jax.Array, which: str) -> jax.Array:
-    """Rotational velocity (deg/s) of evaluated controller ``which`` ("linear", "ran", "qran")."""
+def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) -> jax.Array:
+    """The task's action of evaluated controller ``which``: "qran" (greedy on Q) or one of the
+    task's priors (docking: "linear", "ran"; a rotational velocity in deg/s)."""
     c = setup.cond
     if which == "qran":
-        q = qlearning.q_values(c.ran, net, c.q, docking.learner_state(obs, c.env, c.q.state))
-        return jnp.asarray(c.q.actions)[qlearning.greedy_action(q)]
-    return prior_v_rot(c, prior_net, obs, which)
+        q = qlearning.q_values(c.ran, net, c.q, learner_state(c, obs))
+        return task_of(c).action(c.q.actions, qlearning.greedy_action(q))
+    return prior_action_value(c, prior_net, obs, which)
 
 
 class EvalCarry(NamedTuple):
@@ -290,7 +287,7 @@ def eval_start(setup: Setup, pose_id: jax.Array) -> EvalCarry:
     """The start of a greedy evaluation episode from shared start pose ``pose_id``: the pose
     depends on the root key alone (every seed sees the same poses), the noise on the seed's."""
     pose_key = jax.random.fold_in(jax.random.fold_in(setup.root, POSES), pose_id)
-    obs, state = docking.reset(pose_key, setup.cond.env)
+    obs, state = task_of(setup.cond).reset(pose_key, setup.cond.env)
     zero = jnp.zeros((), jnp.int32)
     return EvalCarry(obs, state, jnp.zeros((), bool), Outcome(jnp.zeros((), bool), zero, zero),
                      jax.random.fold_in(jax.random.fold_in(setup.key, EVAL), pose_id))
@@ -304,15 +301,16 @@ def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
     has ended keeps its state.
 
     Returns:
-      (carry, row): the trajectory row ``TRAJ_FIELDS`` (mm, mm, deg, deg, deg, deg/s) after
-      the step.
+      (carry, row): the task's trajectory row after the step (``Task.trajectory_fields``;
+      docking: mm, mm, deg, deg, deg, deg/s).
     """
     obs, state, done, out, noise_key = carry
-    v = jax.lax.switch(index, [functools.partial(controller_v_rot, which=n) for n in names],
+    task = task_of(setup.cond)
+    v = jax.lax.switch(index, [functools.partial(controller_action, which=n) for n in names],
                        setup, net, prior_net, obs)
-    obs2, state2, _, term, trunc, info = docking.step(jax.random.fold_in(noise_key, t), state, v,
+    obs2, state2, _, term, trunc, info = task.step(jax.random.fold_in(noise_key, t), state, v,
                                                    setup.cond.env)
-    row = jnp.stack([info["x"] * 1e3, info["y"] * 1e3, info["theta"], obs2[1], obs2[2], v])
+    row = task.trajectory_row(info, obs2, v)
     live = ~done
     out = Outcome(out.success | (live & info["goal"]), out.steps + live.astype(jnp.int32),
                   jnp.where(live & (term | trunc), info["failure_reason"], out.failure))

@@ -29,7 +29,6 @@ import numpy as np
 from qran_jax.learn import ran
 from qran_jax.run import cpu_tuning, policy_probe, sharding
 from qran_jax.run.agent import (
-    TRAJ_FIELDS,
     Agent,
     Condition,
     EpisodeLog,
@@ -44,6 +43,7 @@ from qran_jax.run.agent import (
     needs_supervised,
     reset_done,
     return_bounds,
+    task_of,
 )
 from qran_jax.run.config import Config, ConfigError, ExperimentConfig, conditions
 
@@ -140,7 +140,8 @@ def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n
     rows of agents ``rows`` are kept at each step.
 
     Returns:
-      (``Outcome`` of [agents, P], trajectories [k, P, t_max, F] (``TRAJ_FIELDS``) and their
+      (``Outcome`` of [agents, P], trajectories [k, P, t_max, F] (the task's
+      ``trajectory_fields``) and their
       [k, P, t_max] mask of the steps before each episode ended), k = ``len(rows)``.
     """
     keyed = jax.vmap(with_keys)(setups)
@@ -150,7 +151,8 @@ def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n
                              in_axes=(None, None, None, 0, None)),
                     in_axes=(0, 0, 0, 0, None))
     k = rows.shape[0]
-    traj = jnp.zeros((t_max, k, n_poses, len(TRAJ_FIELDS)), jnp.result_type(float))
+    fields = task_of(setups.cond).trajectory_fields
+    traj = jnp.zeros((t_max, k, n_poses, len(fields)), jnp.result_type(float))
     mask = jnp.zeros((t_max, k, n_poses), bool)
 
     def body(loop):
@@ -274,7 +276,7 @@ class Results(NamedTuple):
     """Everything a run produced, as host arrays with a leading condition axis.
 
     Layout (C conditions, S seeds, E training episodes, K controllers, P poses, T seeds with
-    trajectories, L = t_max steps, F = len(agent.TRAJ_FIELDS)):
+    trajectories, L = t_max steps, F = len(traj_fields)):
       ``train``: ``EpisodeLog`` of [C, S, E] arrays;
       ``eval``: controller name -> ``Outcome`` of [C, S, P] arrays;
       ``trajectories``: controller name -> ([C, T, P, L, F] float32, [C, T, P, L] bool mask);
@@ -284,7 +286,8 @@ class Results(NamedTuple):
         [C, S], ``grid_alpha_deg`` and ``grid_beta_deg`` [C, G], ``return_bounds`` [C, 2] and
         ``health_<name>`` [C, S] for each of ``HEALTH_NAMES``;
       ``nets``: per condition, the (Q-network, supervised net) pytrees of its T trajectory
-        seeds, [T, ...] leaves in full slots (a list: compile groups may differ in structure).
+        seeds, [T, ...] leaves in full slots (a list: compile groups may differ in structure);
+      ``traj_fields``: the names of the F trajectory columns (the task's).
     """
 
     train: EpisodeLog
@@ -293,6 +296,7 @@ class Results(NamedTuple):
     labels: list[dict[str, Any]]
     probe: dict[str, np.ndarray]
     nets: list[tuple[Any, Any]]
+    traj_fields: tuple[str, ...]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -317,6 +321,11 @@ class Program:
     experiment: ExperimentConfig
     labels: tuple[dict[str, Any], ...]
     groups: tuple[Group, ...]
+
+    @property
+    def traj_fields(self) -> tuple[str, ...]:
+        """The columns of the evaluation trajectories (the task's ``trajectory_fields``)."""
+        return task_of(self.groups[0].conditions[0]).trajectory_fields
 
     @property
     def n_agents(self) -> int:
@@ -530,16 +539,16 @@ class Program:
             out["q_grid"] = np.zeros((0, n_grid, n_grid, n_actions), np.float32)
             out["agreement"] = np.zeros((0,), np.float32)
             return out
-        n_rows = k * len(group.conditions)
+        n_rows, fields = k * len(group.conditions), task_of(group.conditions[0]).trajectory_fields
         which = next((c for c in ("linear", "qran") if c in trajectories), None)
         if which is None:
-            states = np.zeros((n_rows, 1, len(TRAJ_FIELDS)), np.float32)
+            states = np.zeros((n_rows, 1, len(fields)), np.float32)
             mask = np.zeros((n_rows, 1), bool)
         else:
             traj, mask = trajectories[which]
             states, mask = traj.reshape(n_rows, -1, traj.shape[-1]), mask.reshape(n_rows, -1)
-        alpha = states[..., TRAJ_FIELDS.index("alpha_deg")]
-        beta = states[..., TRAJ_FIELDS.index("beta_deg")]
+        alpha = states[..., fields.index("alpha_deg")]
+        beta = states[..., fields.index("beta_deg")]
         q, agree = probe_batch(*self._trajectory_rows(group, (setups, agents.net)),
                                alpha, beta, mask, n_grid)
         out["q_grid"], out["agreement"] = np.asarray(q, np.float32), np.asarray(agree, np.float32)
@@ -600,7 +609,7 @@ class Program:
             done_before += len(group.indices) * exp.seeds * exp.train_episodes
             steps_before += int(res.log.steps.sum())
             per_cond.update(split_group(res, group, exp))
-        return assemble(per_cond, self.labels, exp.controllers)
+        return assemble(per_cond, self.labels, exp.controllers, self.traj_fields)
 
 
 def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
@@ -622,7 +631,8 @@ def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[i
     return out
 
 
-def assemble(per_cond: dict[int, tuple], labels, controllers) -> Results:
+def assemble(per_cond: dict[int, tuple], labels, controllers,
+             traj_fields: tuple[str, ...]) -> Results:
     """Stacks per-condition pieces along a leading condition axis."""
     order = [per_cond[i] for i in range(len(labels))]
     train = _stack([o[0] for o in order])
@@ -635,7 +645,8 @@ def assemble(per_cond: dict[int, tuple], labels, controllers) -> Results:
                     constant_values=np.nan) for o in order]
     probe = {name: np.stack(grids if name == "q_grid" else [o[3][name] for o in order])
              for name in order[0][3]}
-    return Results(train, evals, trajs, list(labels), probe, [o[4] for o in order])
+    return Results(train, evals, trajs, list(labels), probe, [o[4] for o in order],
+                   traj_fields)
 
 
 def build(config: Config) -> Program:

@@ -15,7 +15,6 @@ import numpy as np
 
 from qran_jax.base import stats
 from qran_jax.run import cpu_target
-from qran_jax.run.agent import TRAJ_FIELDS
 from qran_jax.run.atomic import atomic_dir
 from qran_jax.run.engine import Results
 
@@ -138,7 +137,7 @@ def metrics_arrays(results: Results) -> dict[str, np.ndarray]:
     for name, (traj, mask) in results.trajectories.items():
         arrays[f"traj_{name}"] = traj.astype(np.float32)
         arrays[f"traj_{name}_mask"] = mask
-    arrays["traj_fields"] = np.asarray(TRAJ_FIELDS)
+    arrays["traj_fields"] = np.asarray(results.traj_fields)
     if results.probe:
         arrays.update(_probe_arrays(results.probe))
     arrays.update(net_arrays(results.nets))

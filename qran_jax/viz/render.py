@@ -3,11 +3,12 @@
 An evaluation episode is fixed by its run (config), its condition, the seed K, the shared start
 pose P and the controller C: the start pose comes from the root key (``agent.POSES``), the image
 noise from the seed's key (``agent.EVAL``), as in ``agent.evaluate``. ``replay`` runs that episode
-again with the same keys, the same ``docking.reset`` / ``docking.step`` and ``agent.controller_v_rot``,
-and keeps what ``evaluate`` throws away: the head, the camera pose, the inputs of each image and
-Q(s, u). For "qran" (and "ran") it needs the agent's nets: a run saves those of its trajectory
-seeds (metrics.npz's ``trajnet_*``, ``results.saved_net``); for other seeds, runs made before
-they were saved, or a replay that differs, the agent is trained again: alone (``engine``: every
+again with the same keys, the same ``docking.reset`` / ``docking.step`` and
+``agent.controller_action``, and keeps what ``evaluate`` throws away: the head, the camera pose,
+the inputs of each image and Q(s, u). For "qran" (and "ran") it needs the agent's nets: a run
+saves those of its trajectory seeds (metrics.npz's ``trajnet_*``, ``results.saved_net``); for
+other seeds, runs made before they were saved, or a replay that differs, the agent is trained
+again: alone (``engine``: every
 key is ``fold_in(root, seed)``, whatever the batch), or in the run's whole batch, whose compiled
 shapes give the run's floats where an agent's floats depend on them (the CPU backend at
 capacity 512). ``compare_with_run`` checks the replay against the run's metrics.npz;
@@ -309,8 +310,8 @@ def _replay_arrays(setup: agent.Setup, net: Any, prior_net: Any, pose_id: jax.Ar
 
     def body(carry, t):
         obs, state, done = carry
-        v = agent.controller_v_rot(setup, net, prior_net, obs, which)
-        q = (qlearning.q_values(c.ran, net, c.q, docking.learner_state(obs, env, c.q.state))
+        v = agent.controller_action(setup, net, prior_net, obs, which)
+        q = (qlearning.q_values(c.ran, net, c.q, agent.learner_state(c, obs))
              if which == "qran" else jnp.zeros((0,), obs.dtype))
         key = jax.random.fold_in(noise_key, t)
         obs2, state2, _, term, trunc, info = docking.step(key, state, v, env)

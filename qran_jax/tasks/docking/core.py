@@ -31,10 +31,12 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from qran_jax.tasks import protocol
 from qran_jax.tasks.docking import vision
 from qran_jax.tasks.docking.geometry import head_limits, mount_camera_pose, wrap_angle
 from qran_jax.tasks.docking.lag import first_order
 from qran_jax.tasks.docking.params import EnvParams
+from qran_jax.tasks.protocol import split_step_key
 
 _DYNAMICS_MODULES = {"kinematic": "qran_jax.tasks.docking.kinematic",
                      "mjx": "qran_jax.tasks.docking.mjx_dynamics"}
@@ -311,15 +313,7 @@ def auto_reset_step(
     return obs, new_state, reward, terminated, truncated, dict(info, final_obs=final)
 
 
-def split_step_key(key: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(step key, reset key) of an ``auto_reset_step`` key: the image noise and the next start."""
-    k_step, k_reset = jax.random.split(key)
-    return k_step, k_reset
-
-
 def reset_where(done: jax.Array, key: jax.Array, obs: jax.Array, state: EnvState,
                 params: EnvParams) -> tuple[jax.Array, EnvState]:
     """(obs, state) of a fresh ``reset(key)`` if ``done``, else the ones given."""
-    obs0, fresh = reset(key, params)
-    return (jnp.where(done, obs0, obs),
-            jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, state))
+    return protocol.reset_where(reset, done, key, obs, state, params)

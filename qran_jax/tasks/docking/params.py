@@ -70,6 +70,7 @@ class EnvParams:
     Table I) and the PeopleBot / Canon VC-C4 specifications otherwise (see docs/simulation.md).
 
     Attributes:
+      task: the task these are the constants of (``qran_jax.tasks.get``): "docking".
       dynamics: "kinematic" (the unicycle of eq. (14), this package) or "mjx" (MuJoCo/MJX base).
       sensing: "ideal" (true alpha, beta; P from the exact camera depression) or "camera"
         (pinhole projection, blob median, eqs. (16)-(19)).
@@ -123,6 +124,7 @@ class EnvParams:
       n_stripe_rows: sample rows across the stripe's width (static), each of ``n_stripe``.
     """
 
+    task: str = "docking"
     dynamics: str = "kinematic"
     sensing: str = "ideal"
     t_max: int = 1000
@@ -171,6 +173,7 @@ class EnvParams:
     n_stripe_rows: int = 1
 
     def __post_init__(self) -> None:
+        check_choice(_OWN, "task", self.task, ("docking",))
         check_choice(_OWN, "dynamics", self.dynamics, DYNAMICS)
         check_choice(_OWN, "sensing", self.sensing, SENSINGS)
         check_int(_OWN, "t_max", self.t_max, 1)
@@ -269,7 +272,7 @@ class EnvParams:
 
 
 _META = (
-    "dynamics", "sensing", "t_max", "camera_width", "camera_height", "n_can_heights",
+    "task", "dynamics", "sensing", "t_max", "camera_width", "camera_height", "n_can_heights",
     "n_can_angles", "n_stripe", "latency_steps", "n_stripe_rows",
 )
 jax.tree_util.register_dataclass(
