@@ -1,21 +1,22 @@
 """``qran reproduce``: runs every claim of Section V, then writes REPORT.md and its figures.
 
-For each selected claim (``report.CLAIMS``; the config ``configs/paper/<claim>.toml``) and each
+For each selected claim (``claims.CLAIMS``; the config ``configs/paper/<claim>.toml``) and each
 dynamics, the config is loaded with the command's overrides (``env.profile``, ``env.dynamics``,
 ``experiment.seeds``, ``experiment.root_seed``), run through the engine group by group (timing
 each group's training phase), and written by ``results.write_run`` into
 ``DIR/runs/<claim>[-<dynamics>]`` (``-<dynamics>`` only with ``--dynamics both``), with what
 ``qran reproduce`` measured in config.json's ``reproduce`` entry (docs/outputs.md). One progress
-line per experiment gives its time and an overall ETA. Then ``report.analyze`` tests each claim
-and ``report.render`` writes ``DIR/REPORT.md``, ``DIR/report.json`` and ``DIR/figures/*.png``,
-with each claim's episode strips (``make_strips``: ``render`` replays evaluation episodes of the
-trajectory seeds with the networks the run saved; nothing is trained again).
+line per experiment gives its time and an overall ETA. Then ``claim_analyses.analyze`` tests
+each claim and ``report.render`` writes ``DIR/REPORT.md``, ``DIR/report.json`` and
+``DIR/figures/*.png``, with each claim's episode strips (``make_strips``: ``render`` replays
+evaluation episodes of the trajectory seeds with the networks the run saved; nothing is trained
+again).
 
-The studies beyond Section V (``report.STUDIES``: ``configs/studies/<study>.toml``, a base
+The studies beyond Section V (``studies.STUDIES``: ``configs/studies/<study>.toml``, a base
 config plus a ``[study]`` table of parts; docs/studies.md) run only when ``--only`` names them
 (``--only studies``: all): each part into ``DIR/runs/<study>-<part>``, with the study, the part
 and the reference of its departures in config.json's ``reproduce`` entry. The report then has a
-section per study found under ``DIR/runs`` and "What it takes" (``report.analyze_what_it_takes``).
+section per study found under ``DIR/runs`` and "What it takes" (``studies.analyze_what_it_takes``).
 
 JAX's persistent compilation cache is on by default (``jax_compilation_cache_dir``, in
 ``$QRAN_COMPILE_CACHE`` or ``$XDG_CACHE_HOME/qran_jax/jax-cache``, else
@@ -38,14 +39,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from qran_jax.run import compile_cache
-from qran_jax.study import report
+from qran_jax.run import results as results_mod
+from qran_jax.study import claim_analyses, report, verdicts
+from qran_jax.study import claims as claims_mod
+from qran_jax.study import provenance as provenance_mod
+from qran_jax.study import studies as studies_mod
 
 if TYPE_CHECKING:
     from qran_jax.viz import render
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
-STUDIES_ALIAS = "studies"  # --only studies: every study of report.STUDY_IDS
+STUDIES_ALIAS = "studies"  # --only studies: every study of studies.STUDY_IDS
 PART_NAME = re.compile(r"^[a-z0-9][a-z0-9-]*$")
 PART_KEYS = ("name", "about", "set", "sweep")
 DYNAMICS = ("kinematic", "mjx", "both")
@@ -60,31 +65,31 @@ class ReproduceError(ValueError):
 def _selection(only: str | None) -> list[str]:
     """The names ``--only`` lists, each checked against the claims and the studies."""
     names = [n.strip() for n in only.split(",")]
-    allowed = (*report.CLAIM_IDS, *report.STUDY_IDS, STUDIES_ALIAS)
+    allowed = (*claims_mod.CLAIM_IDS, *studies_mod.STUDY_IDS, STUDIES_ALIAS)
     bad = [n for n in names if n not in allowed]
     if bad:
         shown = ", ".join(map(repr, bad))
         raise ReproduceError(f"--only {only!r}: unknown claim {shown}; allowed: "
-                             f"{', '.join(report.CLAIM_IDS)}; studies: "
-                             f"{', '.join(report.STUDY_IDS)} or {STUDIES_ALIAS} (all of them)")
+                             f"{', '.join(claims_mod.CLAIM_IDS)}; studies: "
+                             f"{', '.join(studies_mod.STUDY_IDS)} or {STUDIES_ALIAS} (all of them)")
     return names
 
 
 def parse_claims(only: str | None) -> list[str]:
-    """The claims ``--only`` selects (all by default), in ``report.CLAIMS`` order.
+    """The claims ``--only`` selects (all by default), in ``claims.CLAIMS`` order.
 
     Raises:
       ReproduceError: an unknown or empty claim name.
     """
     if only is None:
-        return list(report.CLAIM_IDS)
+        return list(claims_mod.CLAIM_IDS)
     names = _selection(only)
-    return [c for c in report.CLAIM_IDS if c in names]
+    return [c for c in claims_mod.CLAIM_IDS if c in names]
 
 
 def parse_studies(only: str | None) -> list[str]:
     """The studies ``--only`` selects (none by default; ``studies`` is all of them), in
-    ``report.STUDY_IDS`` order.
+    ``studies.STUDY_IDS`` order.
 
     Raises:
       ReproduceError: an unknown or empty name.
@@ -92,7 +97,7 @@ def parse_studies(only: str | None) -> list[str]:
     if only is None:
         return []
     names = _selection(only)
-    return [s for s in report.STUDY_IDS if s in names or STUDIES_ALIAS in names]
+    return [s for s in studies_mod.STUDY_IDS if s in names or STUDIES_ALIAS in names]
 
 
 def check_profile(profile: str | None) -> None:
@@ -238,10 +243,10 @@ REFERENCE_SECTIONS = ("env", "ran", "qlearning", "controller", "supervised", "su
 
 
 def reference_of(config_dict: dict[str, Any]) -> dict[str, Any]:
-    """What a study cell's departures are counted against (``report.departures``): the sections
+    """What a study cell's departures are counted against (``studies.departures``): the sections
     that define the learner and the task, and the training length."""
     ref = {name: config_dict[name] for name in REFERENCE_SECTIONS}
-    ref["experiment"] = {k: config_dict["experiment"][k] for k in report.REFERENCE_EXPERIMENT}
+    ref["experiment"] = {k: config_dict["experiment"][k] for k in studies_mod.REFERENCE_EXPERIMENT}
     return ref
 
 
@@ -346,7 +351,7 @@ def _fmt_s(s: float) -> str:
 def _versions() -> dict[str, str]:
     import jax
 
-    return {**{k: v or "-" for k, v in report.package_versions().items()},
+    return {**{k: v or "-" for k, v in provenance_mod.package_versions().items()},
             "backend": jax.default_backend(), "devices": str(jax.device_count())}
 
 
@@ -355,9 +360,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
     """Runs and writes every experiment, one progress line each; returns divergence lines."""
     import jax
 
-    from qran_jax.run import results as results_mod
-
-    device = report.device_info()
+    device = provenance_mod.device_info()
     total = sum(e.cost for e in experiments)
     done = 0.0
     start = time.perf_counter()
@@ -368,7 +371,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
         meta = {
             "claim": exp.claim, "dynamics": exp.dynamics, "run": exp.name,
             "profile": exp.config.env_profile, "profile_requested": profile_label,
-            "config_hash": report.config_hash(cfg), "seeds": exp.config.experiment.seeds,
+            "config_hash": provenance_mod.config_hash(cfg), "seeds": exp.config.experiment.seeds,
             "root_seed": exp.config.experiment.root_seed,
             "eval_poses": exp.config.experiment.eval_poses, "overrides": exp.overrides,
             "device_kind": device["device_kind"], "xla_flags": device["xla_flags"],
@@ -396,7 +399,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
 
 
 # Figures of each claim: (figure kind, keyword arguments), drawn by ``make_figures``.
-def _figures_of(claim: str, run: report.RunData, runs: dict[str, report.RunData | None]
+def _figures_of(claim: str, run: results_mod.RunData, runs: dict[str, results_mod.RunData | None]
                 ) -> list[tuple[str, Any]]:
     from qran_jax.viz import plots
 
@@ -410,8 +413,8 @@ def _figures_of(claim: str, run: report.RunData, runs: dict[str, report.RunData 
         online = runs.get("online-2m")
         both = (plots.learning_series(f"{online.name} (linear prior)", online.arrays,
                                       online.config) if online is not None else [])
-        marks = [(report.PAPER_EPISODES, "paper: docking learned after 23 episodes (prior)"),
-                 (report.PAPER_FIRST_GOAL, "paper: first goal without a prior (30)")]
+        marks = [(claims_mod.PAPER_EPISODES, "paper: docking learned after 23 episodes (prior)"),
+                 (claims_mod.PAPER_FIRST_GOAL, "paper: first goal without a prior (30)")]
         if has_train:
             out.append(("learning", lambda: plots.learning_figure(
                 both + plots.learning_series(f"{name} (no prior)", a, cfg), marks,
@@ -441,7 +444,7 @@ def _figures_of(claim: str, run: report.RunData, runs: dict[str, report.RunData 
     return out
 
 
-def make_figures(claim: str, run: report.RunData, runs: dict[str, report.RunData | None],
+def make_figures(claim: str, run: results_mod.RunData, runs: dict[str, results_mod.RunData | None],
                  fig_dir: Path) -> list[str]:
     """Draws and saves a claim's figures into ``fig_dir``; returns their paths relative to its
     parent (as REPORT.md links them)."""
@@ -457,8 +460,8 @@ def make_figures(claim: str, run: report.RunData, runs: dict[str, report.RunData
 STRIP_FRAMES = 6  # frames of an episode strip in REPORT.md
 
 
-def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip], str]:
-    """Draws a claim run's episode strips (``report.strip_episodes``) into ``fig_dir``.
+def make_strips(run: results_mod.RunData, fig_dir: Path) -> tuple[list[claims_mod.Strip], str]:
+    """Draws a claim run's episode strips (``claims.strip_episodes``) into ``fig_dir``.
 
     Each episode is replayed with the run's saved networks (``render``, batch "saved") and
     checked against the run; nothing is trained again, so a strip whose networks the run did
@@ -476,12 +479,12 @@ def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip],
     except (ConfigError, render.RenderError) as err:  # e.g. a config.json of an older version
         return [], f"Episode strips not drawn: {err}."
     strips, lacking = [], []
-    for strip in report.strip_episodes(run):
+    for strip in claims_mod.strip_episodes(run):
         if strip.episode is not None:
             c, seed, pose = strip.episode
             choice = render.choose(source, strip.controller, seed, pose, c)
             if render.missing_nets(source, choice):  # nets are saved for every trajectory seed
-                lacking.append(report.NAMES.get(strip.controller, strip.controller))
+                lacking.append(claims_mod.NAMES.get(strip.controller, strip.controller))
                 continue
             strip = _draw_strip(source, choice, strip, fig_dir, run.meta.get("device_kind"))
         strips.append(strip)
@@ -493,8 +496,8 @@ def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip],
     return strips, note
 
 
-def _draw_strip(source: render.Source, choice: render.Choice, strip: report.Strip,
-                fig_dir: Path, made_on: str | None = None) -> report.Strip:
+def _draw_strip(source: render.Source, choice: render.Choice, strip: claims_mod.Strip,
+                fig_dir: Path, made_on: str | None = None) -> claims_mod.Strip:
     """``strip`` drawn from the replay of its episode with the saved networks, or with a line
     saying why not: the replay ends otherwise than the run's episode. A replay that ends as the
     run's but whose path differs by rounding (docs/render.md) is drawn, and the line says so."""
@@ -532,14 +535,14 @@ def _other_backend(made_on: str | None) -> str:
             "floats differ between backends")
 
 
-def _run_meta(run: report.RunData, claim: str, dyn: str) -> dict[str, Any]:
+def _run_meta(run: results_mod.RunData, claim: str, dyn: str) -> dict[str, Any]:
     from qran_jax.run import config as cfg_mod
 
     m = run.meta
     return {
         "run": run.name, "claim": claim, "dynamics": m.get("dynamics", dyn),
         "profile": m.get("profile", (run.config.get("env") or {}).get("profile")),
-        "config_hash": m.get("config_hash") or report.config_hash(
+        "config_hash": m.get("config_hash") or provenance_mod.config_hash(
             {k: v for k, v in run.config.items() if k not in cfg_mod.IGNORED_TABLES}),
         "seeds": run.seeds, "root_seed": int(run.experiment.get("root_seed", 0)),
         "eval_poses": run.experiment.get("eval_poses"), "wall_s": m.get("wall_s"),
@@ -548,32 +551,32 @@ def _run_meta(run: report.RunData, claim: str, dyn: str) -> dict[str, Any]:
     }
 
 
-def study_runs(runs_dir: Path) -> dict[tuple[str, str], list[report.RunData]]:
+def study_runs(runs_dir: Path) -> dict[tuple[str, str], list[results_mod.RunData]]:
     """The study runs under ``runs_dir`` (config.json's ``reproduce.study``), by (study,
     dynamics), each list in part order."""
-    found: dict[tuple[str, str], list[tuple[int, report.RunData]]] = {}
+    found: dict[tuple[str, str], list[tuple[int, results_mod.RunData]]] = {}
     if not runs_dir.is_dir():
         return {}
     for path in sorted(runs_dir.iterdir()):
         if not (path / "metrics.npz").is_file() or not (path / "config.json").is_file():
             continue
         meta = json.loads((path / "config.json").read_text()).get("reproduce") or {}
-        if meta.get("study") not in report.STUDY_IDS:
+        if meta.get("study") not in studies_mod.STUDY_IDS:
             continue
-        run = report.load_run(path)
+        run = results_mod.load_run(path)
         key = (meta["study"], meta.get("dynamics", "kinematic"))
         found.setdefault(key, []).append((int(meta.get("part_index", 0)), run))
     return {k: [r for _, r in sorted(v, key=lambda p: p[0])] for k, v in found.items()}
 
 
-def study_figure(res: report.StudyResult, fig_dir: Path) -> str:
+def study_figure(res: studies_mod.StudyResult, fig_dir: Path) -> str:
     """Draws a study's figure (success against each factor); returns its path as REPORT.md
     links it."""
     from qran_jax.viz import plots
 
     linear = res.linear["rate"] if res.linear else None
     suffix = f"-{res.dynamics}" if res.dynamics else ""
-    fig = plots.study_figure(report.factor_panels(res), linear,
+    fig = plots.study_figure(studies_mod.factor_panels(res), linear,
                              f"{res.spec.id}: greedy Q-RAN success ({res.seeds} seeds x "
                              f"{res.poses} poses per cell, 95% intervals)")
     path = plots.save(fig, fig_dir / f"study-{res.spec.id}{suffix}.png")
@@ -589,12 +592,12 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
     both = dynamics == "both"
     results, metas, n_fig = [], [], 0
     for dyn in dynamics_list(dynamics):
-        runs: dict[str, report.RunData | None] = {}
-        for claim in report.CLAIM_IDS:
+        runs: dict[str, results_mod.RunData | None] = {}
+        for claim in claims_mod.CLAIM_IDS:
             path = runs_dir / run_name(claim, dyn, both)
-            runs[claim] = report.load_run(path) if (path / "metrics.npz").is_file() else None
-        for claim in report.CLAIM_IDS:
-            res = report.analyze(claim, runs, dyn)
+            runs[claim] = results_mod.load_run(path) if (path / "metrics.npz").is_file() else None
+        for claim in claims_mod.CLAIM_IDS:
+            res = claim_analyses.analyze(claim, runs, dyn)
             run = runs[claim]
             if run is not None:
                 res.figures = make_figures(claim, run, runs, fig_dir)
@@ -606,18 +609,18 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
     studies, takes = [], []
     for dyn in dynamics_list(dynamics):
         of_dyn = []
-        for study in report.STUDY_IDS:
+        for study in studies_mod.STUDY_IDS:
             runs_of = found.get((study, dyn))
             if not runs_of:
                 continue
-            res = report.analyze_study(study, runs_of, dyn if both else "")
+            res = studies_mod.analyze_study(study, runs_of, dyn if both else "")
             if res.cells:
                 res.figures = [study_figure(res, fig_dir)]
                 n_fig += 1
             metas += [_run_meta(r, study, dyn) for r in runs_of]
             of_dyn.append(res)
         if of_dyn:
-            takes.append(report.analyze_what_it_takes(of_dyn, dyn if both else ""))
+            takes.append(studies_mod.analyze_what_it_takes(of_dyn, dyn if both else ""))
         studies += of_dyn
     text = report.render(results, provenance, metas, command, studies, takes)
     _write_atomic(out / "REPORT.md", text)
@@ -625,7 +628,7 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
         {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
          "studies": [s.to_dict() for s in studies],
          "what_it_takes": [t.to_dict() for t in takes],
-         "rule": report.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
+         "rule": verdicts.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
     return out / "REPORT.md", n_fig
 
 
@@ -689,8 +692,8 @@ def main(args: argparse.Namespace) -> int:
     if jax.process_index() != 0:
         return 0
     provenance = {
-        "git": report.git_info(Path(__file__).resolve().parents[1]),
-        "versions": report.package_versions(), "device": report.device_info(),
+        "git": provenance_mod.git_info(Path(__file__).resolve().parents[1]),
+        "versions": provenance_mod.package_versions(), "device": provenance_mod.device_info(),
         "wall_s": time.perf_counter() - start, "compile_cache": str(cache) if cache else None,
         "profile": args.profile or "paper (configs/paper)", "dynamics": args.dynamics,
         "claims": claims, "studies": studies,

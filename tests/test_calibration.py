@@ -28,12 +28,6 @@ def by_d(row, d):
     return next(p for p in row["by_distance"] if p["distance_m"] == d)
 
 
-@pytest.mark.parametrize("k, n, want", [(8, 10, (0.4439, 0.9748)), (7, 10, (0.3475, 0.9333))])
-def test_clopper_pearson_known_values(k, n, want):
-    lo, hi = cal.clopper_pearson(k, n)
-    assert (round(lo, 4), round(hi, 4)) == want
-
-
 def test_paper_numbers():
     assert {d: (r.successes, r.trials, r.steps_mean, r.steps_sd)
             for d, r in cal.PAPER_LINEAR.items()} == {2.0: (8, 10, 458, 14), 4.0: (7, 10, 685, 30)}

@@ -118,9 +118,18 @@ def test_imports_stack_one_way():
         "qran_jax.tasks.docking.controllers": {"qran_jax.run.agent", "qran_jax.run.config"},
         "qran_jax.run.config": {"qran_jax.run.agent", "qran_jax.run.engine"},
         "qran_jax.run.agent": {"qran_jax.run.engine", "qran_jax.run.results"},
+        "qran_jax.study.claims": {"qran_jax.study.claim_analyses", "qran_jax.study.studies",
+                                  "qran_jax.study.report"},
+        "qran_jax.study.claim_analyses": {"qran_jax.study.studies", "qran_jax.study.report"},
+        "qran_jax.study.studies": {"qran_jax.study.claim_analyses", "qran_jax.study.report"},
     }
     for module, forbidden in within.items():
         assert not graph[module] & forbidden, (module, graph[module] & forbidden)
+    assert graph["qran_jax.base.stats"] == set()  # the ground: generic statistics
+    for module in ("qran_jax.study.verdicts", "qran_jax.study.fmt", "qran_jax.study.measures",
+                   "qran_jax.study.provenance", "qran_jax.study.calibration"):
+        assert {d for d in graph[module] if d.startswith("qran_jax.study")} <= {
+            "qran_jax.study.calibration"}, module
     for module in ("qran_jax.tasks.docking.core", "qran_jax.tasks.docking.vision",
                    "qran_jax.tasks.docking.kinematic"):
         assert all(d.startswith("qran_jax.tasks.docking") or d == "qran_jax.base.validate"

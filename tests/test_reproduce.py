@@ -18,7 +18,8 @@ from PIL import Image
 
 from qran_jax import cli, reproduce
 from qran_jax.run import config as cfg_mod
-from qran_jax.study import report
+from qran_jax.run import results
+from qran_jax.study import claims, provenance, verdicts
 from qran_jax.tasks.docking.profiles import PROFILES
 from qran_jax.viz import plots
 
@@ -33,8 +34,8 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def test_one_config_per_claim_as_the_issue_says():
-    assert sorted(p.stem for p in PAPER.glob("*.toml")) == sorted(report.CLAIM_IDS)
-    for claim in report.CLAIM_IDS:
+    assert sorted(p.stem for p in PAPER.glob("*.toml")) == sorted(claims.CLAIM_IDS)
+    for claim in claims.CLAIM_IDS:
         raw = tomllib.loads((PAPER / f"{claim}.toml").read_text())
         assert raw["env"]["profile"] == "paper", claim
         assert raw["experiment"]["name"] == claim
@@ -45,7 +46,7 @@ def test_one_config_per_claim_as_the_issue_says():
         assert (cfg.ran.eta0, cfg.ran.tau, cfg.ran.d_min, cfg.ran.d_max, cfg.ran.err_threshold,
                 cfg.ran.rho, cfg.ran.kappa) == (0.3, 50.0, 0.07, 0.7, 0.2, 2.67, 0.87)
         assert (cfg.qlearning.gamma, cfg.qlearning.epsilon0, cfg.env.t_max) == (0.99, 0.2, 1000)
-    by = {c: cfg_mod.load(PAPER / f"{c}.toml", ["env.profile=plain"]) for c in report.CLAIM_IDS}
+    by = {c: cfg_mod.load(PAPER / f"{c}.toml", ["env.profile=plain"]) for c in claims.CLAIM_IDS}
     assert by["online-2m"].qlearning.prior == "linear" and by["online-2m"].env.start_distance_m == 2
     assert by["online-2m"].experiment.trajectory_seeds > 0
     assert by["no-bootstrap"].qlearning.prior == "none"
@@ -71,7 +72,7 @@ def test_plan_names_overrides_and_dynamics():
     assert exps[1].cost > exps[0].cost  # MJX weighs more in the ETA
     one = reproduce.plan(["basis"], "kinematic", None, None, None)[0]
     assert one.name == "basis" and one.config.experiment.seeds == 256
-    assert reproduce.parse_claims(None) == list(report.CLAIM_IDS)
+    assert reproduce.parse_claims(None) == list(claims.CLAIM_IDS)
     assert reproduce.parse_claims("basis, online-2m") == ["online-2m", "basis"]
 
 
@@ -108,17 +109,17 @@ def tiny(tmp_path_factory) -> Path:
 def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
     text = (tiny / "REPORT.md").read_text()
     table = text.split("## Verdicts")[1].split("## The rule")[0]
-    for claim in report.CLAIM_IDS:
+    for claim in claims.CLAIM_IDS:
         assert table.count(f"| {claim}: ") == 1, claim
-    assert table.count("**not run**") == len(report.CLAIM_IDS) - 1
-    assert text.count(report.RULE) == 1
+    assert table.count("**not run**") == len(claims.CLAIM_IDS) - 1
+    assert text.count(verdicts.RULE) == 1
     run = tiny / "runs" / "online-2m"
     assert sorted(p.name for p in run.iterdir()) == ["config.json", "metrics.npz", "summary.json"]
     config = json.loads((run / "config.json").read_text())
     meta = config["reproduce"]
     assert meta["claim"] == "online-2m" and meta["seeds"] == 2 and meta["profile"] == "plain"
     stripped = {k: v for k, v in config.items() if k not in cfg_mod.IGNORED_TABLES}
-    assert meta["config_hash"] == report.config_hash(stripped)
+    assert meta["config_hash"] == provenance.config_hash(stripped)
     assert meta["groups"] and meta["groups"][0]["agent_steps"] > 0
     assert meta["config_hash"][:16] in text and "root_seed 0: seeds 0..1" in text
     figures = sorted(p.name for p in (tiny / "figures").iterdir())
@@ -129,7 +130,7 @@ def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
         assert (tiny / "figures" / name).read_bytes()[:8] == PNG
         assert f"(figures/{name})" in text
     rep = json.loads((tiny / "report.json").read_text())
-    assert [c["claim"] for c in rep["claims"]] == list(report.CLAIM_IDS)
+    assert [c["claim"] for c in rep["claims"]] == list(claims.CLAIM_IDS)
     section = text.split("## 1. ")[1].split("## 2. ")[0]
     assert ("Episode strips: linear success, linear failure, Q-RAN success, Q-RAN failure ("
             in section)
@@ -137,7 +138,7 @@ def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
     (claim,) = [c for c in rep["claims"] if c["claim"] == "online-2m"]
     assert strips and sorted(Path(s["path"]).name for s in claim["strips"] if s["path"]) == strips
     for s in claim["strips"]:
-        name = report.NAMES[s["controller"]]
+        name = claims.NAMES[s["controller"]]
         if s["episode"] is None:  # none of that outcome among the trajectory seeds
             assert f"**{name} {s['outcome']}**: none " in section
             continue
@@ -187,7 +188,7 @@ def test_a_run_without_saved_nets_gets_a_note_not_training(tiny, tmp_path, monke
     arrays = {k: v for k, v in np.load(old / "metrics.npz").items()
               if not k.startswith("trajnet_")}
     np.savez(old / "metrics.npz", **arrays)
-    strips, note = reproduce.make_strips(report.load_run(old), tmp_path / "figures")
+    strips, note = reproduce.make_strips(results.load_run(old), tmp_path / "figures")
     kept = [(s.controller, s.outcome) for s in strips]
     assert kept[:2] == [("linear", "success"), ("linear", "failure")]  # no network needed
     assert len(kept) < 4 and all(s.episode is None for s in strips[2:])  # "none ...": no net
@@ -215,7 +216,7 @@ def test_every_claim_tiny_then_one_claim_again(tmp_path):
     out = tmp_path / "all"
     assert cli.main(["reproduce", *TINY, "--out", str(out)]) == 0
     rep = json.loads((out / "report.json").read_text())
-    assert all(c["verdict"] in (report.HOLDS, report.FAILS, report.INCONCLUSIVE)
+    assert all(c["verdict"] in (verdicts.HOLDS, verdicts.FAILS, verdicts.INCONCLUSIVE)
                for c in rep["claims"])
     for claim in ("action-set", "basis"):
         cfg = json.loads((out / "runs" / claim / "config.json").read_text())
@@ -236,7 +237,7 @@ def test_a_strip_whose_replay_differs_says_so(tiny, tmp_path, monkeypatch):
     arrays["traj_linear"] = arrays["traj_linear"] + 1.0  # 1 mm off: the path differs, not the end
     arrays["eval_qran_steps"] = arrays["eval_qran_steps"] + 3  # ends otherwise
     np.savez(run / "metrics.npz", **arrays)
-    strips, note = reproduce.make_strips(report.load_run(run), tmp_path / "figures")
+    strips, note = reproduce.make_strips(results.load_run(run), tmp_path / "figures")
     assert note == "" and {s.controller for s in strips if s.episode} == {"linear", "qran"}
     for s in strips:
         if s.episode is None:

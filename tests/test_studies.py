@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from qran_jax import cli, reproduce
+from qran_jax.base import stats
 from qran_jax.run import config as cfg_mod
 from qran_jax.run.config import ConfigError
-from qran_jax.study import report
+from qran_jax.study import report, studies, verdicts
 from qran_jax.viz import plots
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,8 +30,8 @@ LITERAL = {"ran.width_form": "eq7", "ran.novelty_test": "signed",
 
 @pytest.fixture(scope="module")
 def plans():
-    exps = reproduce.plan_studies(report.STUDY_IDS, "kinematic", None, None, None)
-    return {s: [e for e in exps if e.claim == s] for s in report.STUDY_IDS}
+    exps = reproduce.plan_studies(studies.STUDY_IDS, "kinematic", None, None, None)
+    return {s: [e for e in exps if e.claim == s] for s in studies.STUDY_IDS}
 
 
 def _cells(exps):
@@ -40,12 +41,12 @@ def _cells(exps):
 
 def _deps(exp):
     ref = exp.study["reference"]
-    return [report.departures(exp.config.to_dict(), c, ref)
+    return [studies.departures(exp.config.to_dict(), c, ref)
             for c in range(len(cfg_mod.conditions(exp.config)))]
 
 
 def test_one_study_file_per_study_on_the_faithful_base(plans):
-    assert sorted(p.stem for p in STUDIES.glob("*.toml")) == sorted(report.STUDY_IDS)
+    assert sorted(p.stem for p in STUDIES.glob("*.toml")) == sorted(studies.STUDY_IDS)
     online = cfg_mod.load(PAPER / "online-2m.toml").to_dict()
     for study, exps in plans.items():
         raw = tomllib.loads((STUDIES / f"{study}.toml").read_text())
@@ -79,7 +80,7 @@ def test_readings_one_at_a_time_plus_all_literal(plans):
     quad = {k: v for k, v in LITERAL.items() if k != "ran.width_form"}
     assert {**quad, "ran.basis": "quadratic", "ran.quadratic_form": "paper_eq13"} in deps
     for d in deps:
-        assert all(report.departure_kind(k) == "reading" for k in d)
+        assert all(studies.departure_kind(k) == "reading" for k in d)
 
 
 def reproduce_groups(exp):
@@ -128,7 +129,7 @@ def test_variants_one_at_a_time_combined_and_baselines(plans):
     assert {"qlearning.approximator": "mlp"} in deps
     assert {"qlearning.q_form": "per_action", "qlearning.state": "alpha_beta_p",
             "ran.center_step": "clipped", "qlearning.reward_scale": 10.0} in deps
-    assert all(report.departure_kind(k) == "beyond" for d in deps for k in d)
+    assert all(studies.departure_kind(k) == "beyond" for d in deps for k in d)
 
 
 def test_overrides_apply_to_every_part_and_the_reference():
@@ -147,7 +148,7 @@ def test_selection_names_studies_and_rejects_unknown():
     assert reproduce.parse_studies(None) == []
     assert reproduce.parse_claims("readings,variants") == []
     assert reproduce.parse_studies("variants, readings") == ["readings", "variants"]
-    assert reproduce.parse_studies("studies") == list(report.STUDY_IDS)
+    assert reproduce.parse_studies("studies") == list(studies.STUDY_IDS)
     assert reproduce.parse_claims("online-2m,sensitivity") == ["online-2m"]
     with pytest.raises(reproduce.ReproduceError, match="studies: readings, sensitivity"):
         reproduce.parse_studies("readings,nope")
@@ -188,20 +189,20 @@ def test_departures_follow_the_condition_labels():
     ref = {"ran": {"rho": 2.67, "basis": "gaussian"}, "experiment": {"train_episodes": 23}}
     cfg = {"ran": {"rho": 2.67, "basis": "gaussian"}, "experiment": {"train_episodes": 23},
            "sweep": {"ran.rho": [1.0, 2.67]}}
-    assert report.departures(cfg, 0, ref) == {"ran.rho": 1.0}
-    assert report.departures(cfg, 1, ref) == {}
+    assert studies.departures(cfg, 0, ref) == {"ran.rho": 1.0}
+    assert studies.departures(cfg, 1, ref) == {}
     cfg = {**cfg, "sweep": {}, "experiment": {"train_episodes": 50}, "ran": {"rho": 2.67,
                                                                               "basis": "quadratic"}}
-    assert report.departures(cfg, 0, ref) == {"ran.basis": "quadratic",
+    assert studies.departures(cfg, 0, ref) == {"ran.basis": "quadratic",
                                               "experiment.train_episodes": 50}
-    assert report.departures({**cfg, "ran": {"rho": 2.67, "basis": "gaussian"},
+    assert studies.departures({**cfg, "ran": {"rho": 2.67, "basis": "gaussian"},
                               "experiment": {"train_episodes": 23.0}}, 0, ref) == {}
 
 
 def cell(name, n_dep, k, n=1000, steps=420.0, study="x"):
     deps = {f"ran.f{i}": i for i in range(n_dep)}
-    rate = report.rate_stats(np.arange(n) < k)  # a real interval: CP and bootstrap union
-    return report.StudyCell(study, name, name, 0, name, "", deps, rate,
+    rate = stats.rate_stats(np.arange(n) < k)  # a real interval: CP and bootstrap union
+    return studies.StudyCell(study, name, name, 0, name, "", deps, rate,
                             {"n": k, "mean": steps, "std": 1.0, "ci": [steps - 1, steps + 1]})
 
 
@@ -210,30 +211,30 @@ def test_what_it_takes_picks_the_fewest_departures():
     one = cell("one", 1, 985)
     fail = cell("fails", 0, 900)
     assert one.lower >= 0.95 and two.lower > one.lower and fail.lower < 0.95
-    chosen, passing = report.select_smallest([two, fail, one])
+    chosen, passing = studies.select_smallest([two, fail, one])
     assert chosen is one and passing == [one, two]
 
 
 def test_what_it_takes_ties_go_to_the_higher_lower_bound():
     a, b = cell("a", 1, 990), cell("b", 1, 1000)
     c = cell("c", 2, 1000)
-    chosen, passing = report.select_smallest([a, c, b])
+    chosen, passing = studies.select_smallest([a, c, b])
     assert chosen is b and passing == [b, a, c]
     # exactly at the bar passes, just below does not
     edge = cell("edge", 0, 0)
     edge.rate = {**edge.rate, "ci": [0.95, 1.0], "rate": 0.97}
     below = cell("below", 0, 0)
     below.rate = {**below.rate, "ci": [0.9499, 1.0], "rate": 0.99}
-    assert report.select_smallest([below, edge])[0] is edge
+    assert studies.select_smallest([below, edge])[0] is edge
     nan = cell("nan", 0, 0, n=0)
-    assert math.isnan(nan.lower) and report.select_smallest([nan]) == (None, [])
+    assert math.isnan(nan.lower) and studies.select_smallest([nan]) == (None, [])
 
 
 def test_what_it_takes_without_a_passing_cell_says_so():
     cells = [cell("a", 1, 400), cell("b", 0, 300), cell("c", 3, 800)]
-    spec = report.STUDY_BY_ID["readings"]
-    res = report.StudyResult(spec, "", ["r"], cells=cells)
-    takes = report.analyze_what_it_takes([res])
+    spec = studies.STUDY_BY_ID["readings"]
+    res = studies.StudyResult(spec, "", ["r"], cells=cells)
+    takes = studies.analyze_what_it_takes([res])
     assert takes.chosen is None and takes.passing == []
     assert [c.name for c in takes.best] == ["c", "a", "b"]
     text = "\n".join(report.render_studies([res], [takes]))
@@ -248,17 +249,17 @@ def test_what_it_takes_compares_the_chosen_cell_with_the_linear_prior():
     good = cell("good", 1, 320, n=320)
     good.success = np.ones((40, 8), bool)
     good.steps_array = rng.normal(400, 10, (40, 8))
-    good.rate = report.rate_stats(good.success)
-    good.steps = report.steps_stats(good.success, good.steps_array)
-    res = report.StudyResult(report.STUDY_BY_ID["variants"], "", ["r"], cells=[good],
-                             linear={"rate": report.rate_stats(s_lin),
-                                     "steps": report.steps_stats(s_lin, t_lin)},
+    good.rate = stats.rate_stats(good.success)
+    good.steps = stats.steps_stats(good.success, good.steps_array)
+    res = studies.StudyResult(studies.STUDY_BY_ID["variants"], "", ["r"], cells=[good],
+                             linear={"rate": stats.rate_stats(s_lin),
+                                     "steps": stats.steps_stats(s_lin, t_lin)},
                              linear_run="variants-faithful", _linear_arrays=(s_lin, t_lin))
     good.study = "variants"
-    takes = report.analyze_what_it_takes([res])
+    takes = studies.analyze_what_it_takes([res])
     assert takes.chosen is good
     steps_row = next(r for r in takes.rows if r.what == "Q-RAN − linear: steps to the goal")
-    assert steps_row.verdict == report.HOLDS and "Mann-Whitney" in steps_row.test
+    assert steps_row.verdict == verdicts.HOLDS and "Mann-Whitney" in steps_row.test
     assert "Q-RAN **beats**" in " ".join(takes.lines)
 
 
@@ -289,7 +290,7 @@ def make_study_run(path: Path, study: str, part: str, index: int, deps: list[dic
         arrays[f"eval_{ctrl}_success"] = rng.random((c_, seeds, poses)) < rate
         arrays[f"eval_{ctrl}_steps"] = rng.integers(400, 480, (c_, seeds, poses)).astype(np.int32)
         arrays[f"eval_{ctrl}_failure"] = np.zeros((c_, seeds, poses), np.int32)
-    for flag in report.HEALTH_FLAG_WORDS:
+    for flag in studies.HEALTH_FLAG_WORDS:
         arrays[f"health_flag_{flag}"] = np.zeros((c_, seeds), bool)
     arrays["health_flag_centres_outside"][:, : seeds // 2] = True
     path.mkdir(parents=True)
@@ -312,19 +313,19 @@ def test_study_section_and_figure_from_runs(tmp_path):
     assert list(found) == [("sensitivity", "kinematic")]
     assert [r.name for r in found[("sensitivity", "kinematic")]] == [
         "sensitivity-faithful", "sensitivity-rho", "sensitivity-gamma"]  # part order
-    res = report.analyze_study("sensitivity", found[("sensitivity", "kinematic")])
+    res = studies.analyze_study("sensitivity", found[("sensitivity", "kinematic")])
     assert [c.name for c in res.cells] == ["faithful", "rho: rho=1", "rho: rho=4",
                                            "gamma: gamma=0.9"]
     assert res.linear_run == "sensitivity-faithful" and res.cells[0].health["any"] == 0.5
-    panels = {p["title"]: p for p in report.factor_panels(res)}
+    panels = {p["title"]: p for p in studies.factor_panels(res)}
     assert panels["ran.rho"]["x"] == [1.0, 2.67, 4.0] and panels["ran.rho"]["default"] == 1
     assert panels["qlearning.gamma"]["x"] == [0.9, 0.99] and panels["qlearning.gamma"][
         "default"] == 1
-    fig = plots.study_figure(report.factor_panels(res), res.linear["rate"], "t")
+    fig = plots.study_figure(studies.factor_panels(res), res.linear["rate"], "t")
     assert len([a for a in fig.axes if a.get_visible()]) == 2
     path = plots.save(fig, tmp_path / "f.png")
     assert path.read_bytes()[:8] == PNG
-    takes = report.analyze_what_it_takes([res])
+    takes = studies.analyze_what_it_takes([res])
     text = report.render([], {"profile": "paper"}, [], "", [res], [takes])
     assert "### S1. Sensitivity" in text and "## What it takes" in text
     assert "| faithful | 0: none (faithful) |" in text

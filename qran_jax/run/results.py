@@ -1,4 +1,5 @@
-"""Summaries of a run and its files on disk: config.json, metrics.npz, summary.json.
+"""Summaries of a run and its files on disk: config.json, metrics.npz, summary.json, written
+(``write_run``) and read back (``load_run``: a ``RunData``, what ``qran plot`` and the report read).
 
 An output directory is written whole or not at all: files go to a temporary sibling directory that
 is renamed into place at the end, so an interrupted run never leaves something that looks finished.
@@ -6,7 +7,11 @@ is renamed into place at the end, so an interrupted run never leaves something t
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import json
+import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -288,3 +293,116 @@ def write_run(out_dir: str | Path, config_dict: dict, results: Results, force: b
         np.savez_compressed(tmp / "metrics.npz", **metrics_arrays(results))
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+# ---------------------------------------------------------------------------------------------
+# Run directories read back.
+
+
+class RunDirError(ValueError):
+    """A run directory or one of its files is missing, reported as one line."""
+
+
+def condition_labels(config_dict: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Each condition's sweep values, in the order of metrics.npz (``config.conditions``)."""
+    sweep = config_dict.get("sweep") or {}
+    keys = list(sweep)
+    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*sweep.values())]
+
+
+def section(config_dict: Mapping[str, Any], name: str, condition: int = 0) -> dict[str, Any]:
+    """A config.json section with the condition's swept values of that section applied."""
+    out = dict(config_dict.get(name) or {})
+    labels = condition_labels(config_dict)
+    if condition < len(labels):
+        out.update({k.partition(".")[2]: v for k, v in labels[condition].items()
+                    if k.startswith(name + ".")})
+    return out
+
+
+@dataclasses.dataclass
+class RunData:
+    """A run directory's files: config.json, metrics.npz arrays and summary.json."""
+
+    name: str
+    path: Path
+    config: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    summary: list[dict[str, Any]]
+
+    @property
+    def labels(self) -> list[dict[str, Any]]:
+        return condition_labels(self.config) or [{}]
+
+    @property
+    def experiment(self) -> dict[str, Any]:
+        return dict(self.config.get("experiment") or {})
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        """What ``qran reproduce`` recorded about the run (empty for a plain ``qran run``)."""
+        return dict(self.config.get("reproduce") or {})
+
+    @property
+    def seeds(self) -> int:
+        return int(self.experiment.get("seeds", self.arrays["train_success"].shape[1]))
+
+    @property
+    def controllers(self) -> list[str]:
+        return [k[len("eval_"):-len("_success")] for k in self.arrays
+                if k.startswith("eval_") and k.endswith("_success")]
+
+    def eval(self, controller: str, c: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(success, steps, failure) [S, P] of a controller in condition ``c``."""
+        a = self.arrays
+        return (np.asarray(a[f"eval_{controller}_success"][c], bool),
+                np.asarray(a[f"eval_{controller}_steps"][c], float),
+                np.asarray(a[f"eval_{controller}_failure"][c]))
+
+    def train(self, field: str, c: int = 0) -> np.ndarray:
+        """[S, E] training records (``train_<field>``) of condition ``c``."""
+        return np.asarray(self.arrays[f"train_{field}"][c])
+
+    def traj(self, controller: str, c: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
+        """([T, P, L, F], [T, P, L]) recorded trajectories, or None if none were saved."""
+        key = f"traj_{controller}"
+        if key not in self.arrays or self.arrays[key].shape[1] == 0:
+            return None
+        return np.asarray(self.arrays[key][c]), np.asarray(self.arrays[f"{key}_mask"][c], bool)
+
+    def condition(self, key: str, value: Any) -> int | None:
+        """Index of the condition whose sweep label ``key`` equals ``value`` (None if none)."""
+        for i, labels in enumerate(self.labels):
+            got = labels.get(key)
+            if got is not None and json.dumps(plain_value(got)) == json.dumps(plain_value(value)):
+                return i
+        return None
+
+
+def plain_value(value: Any) -> Any:
+    """``value`` as JSON compares it across config.json and a sweep label: numbers as floats
+    (1 and 1.0 alike), tuples as lists."""
+    if isinstance(value, list | tuple):
+        return [plain_value(v) for v in value]
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) \
+        else value
+
+
+def load_run(path: str | os.PathLike, name: str | None = None) -> RunData:
+    """Reads a run directory (``qran run`` or ``qran reproduce`` output).
+
+    Raises:
+      RunDirError: the directory, its metrics.npz or config.json is missing.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise RunDirError(f"run directory {path} not found")
+    for file in ("metrics.npz", "config.json"):
+        if not (path / file).is_file():
+            raise RunDirError(f"{path / file} not found (written by `qran run`)")
+    with np.load(path / "metrics.npz") as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    config = json.loads((path / "config.json").read_text())
+    summary = (json.loads((path / "summary.json").read_text())
+               if (path / "summary.json").is_file() else [])
+    return RunData(name or path.name, path, config, arrays, summary)

@@ -20,6 +20,8 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
+from qran_jax.base import stats
+
 DISTANCE_KEY = "env.start_distance_m"
 CONTROLLER = "linear"
 
@@ -58,7 +60,11 @@ class PaperResult:
 
     def ci95(self) -> tuple[float, float]:
         """95% Clopper-Pearson interval of the success rate."""
-        return clopper_pearson(self.successes, self.trials)
+        return stats.clopper_pearson(self.successes, self.trials)
+
+    def steps_ci95(self) -> tuple[float, float]:
+        """95% t interval of the mean steps over the successful trials (``stats.t_interval``)."""
+        return stats.t_interval(self.steps_mean, self.steps_sd, self.successes)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict with the rate and its 95% interval."""
@@ -95,23 +101,6 @@ _UNITS = (  # longest suffix first
     ("_m", "metres"),
 )
 _NAMED_UNITS = {"dt": "seconds", "t_max": "steps"}  # EnvParams fields without a unit suffix
-
-
-def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    """Exact (Clopper-Pearson) confidence interval of a binomial proportion k / n.
-
-    Args:
-      k: successes.
-      n: trials (n >= 1).
-      level: confidence level (0.95 for a 95% interval).
-
-    Returns:
-      (low, high) bounds of the proportion.
-    """
-    from scipy.stats import binomtest
-
-    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="exact")
-    return float(ci.low), float(ci.high)
 
 
 def _finite(x: Any) -> bool:

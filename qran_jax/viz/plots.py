@@ -25,8 +25,9 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Patch, Rectangle  # noqa: E402
 
 from qran_jax.base import stats  # noqa: E402
+from qran_jax.run import results  # noqa: E402
 from qran_jax.run.atomic import atomic_file  # noqa: E402
-from qran_jax.study import calibration, report
+from qran_jax.study import calibration, claims, measures
 
 POLICY_ARRAYS = ("policy_q_grid", "policy_grid_alpha_deg", "policy_grid_beta_deg",
                  "policy_agreement")
@@ -258,8 +259,8 @@ def paper_marks(config_dict: Mapping[str, Any]) -> list[tuple[float, str]]:
     """The paper's episode counts to mark on a run's learning curves."""
     prior = (config_dict.get("qlearning") or {}).get("prior", "linear")
     if prior == "none":
-        return [(report.PAPER_FIRST_GOAL, "paper: first goal without a prior (30)")]
-    return [(report.PAPER_EPISODES, "paper: docking learned after 23 episodes")]
+        return [(claims.PAPER_FIRST_GOAL, "paper: first goal without a prior (30)")]
+    return [(claims.PAPER_EPISODES, "paper: docking learned after 23 episodes")]
 
 
 def learning_figure(series: Sequence[tuple[str, Mapping[str, np.ndarray]]],
@@ -325,10 +326,10 @@ def neurons_figure(series: Sequence[tuple[str, Mapping[str, np.ndarray]]],
             centre, lo, hi = seed_band(values)
             ax.plot(episodes, centre, color=colours(i % 10), label=label, lw=1.6)
             ax.fill_between(episodes, lo, hi, color=colours(i % 10), alpha=0.2, lw=0)
-    for ax, key, value, unit in ((axes[0], "neurons", report.PAPER_NEURONS, "neurons"),
-                                 (axes[1], "examples", report.PAPER_EXAMPLES, "examples")):
-        ax.plot([report.PAPER_EPISODES], [value], marker="s", color="black", ls="none",
-                label=f"paper: {value} {unit} after {report.PAPER_EPISODES} episodes")
+    for ax, key, value, unit in ((axes[0], "neurons", claims.PAPER_NEURONS, "neurons"),
+                                 (axes[1], "examples", claims.PAPER_EXAMPLES, "examples")):
+        ax.plot([claims.PAPER_EPISODES], [value], marker="s", color="black", ls="none",
+                label=f"paper: {value} {unit} after {claims.PAPER_EPISODES} episodes")
         ax.set_xlabel("training episode")
         ax.set_ylabel(f"{'hidden neurons' if key == 'neurons' else 'training examples'} "
                       f"(count)")
@@ -379,7 +380,7 @@ def trajectories_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[s
     n_traj = np.asarray(arrays[f"traj_{controllers[0]}"]).shape[1]
     if not 0 <= seed < n_traj:
         raise IndexError(f"seed {seed} not among the {n_traj} trajectory seeds")
-    env = report.section(config_dict, "env", condition)
+    env = results.section(config_dict, "env", condition)
     xy = np.concatenate([np.asarray(arrays[f"traj_{n}"][condition, seed])[..., :2][
         np.asarray(arrays[f"traj_{n}_mask"][condition, seed], bool)] for n in controllers]
         + [np.array([[-1e3 * float(env.get("can_to_edge_m", 0.06)) + 400.0,
@@ -430,7 +431,7 @@ def _pick_pose(arrays, controllers, condition, seed) -> int:
 
 def profiles_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, Any],
                     condition: int = 0, seed: int = 0, pose: int | None = None,
-                    window: int = report.CHATTER_WINDOW, title: str | None = None) -> Figure:
+                    window: int = measures.CHATTER_WINDOW, title: str | None = None) -> Figure:
     """alpha, beta and v_rot against step for one episode of each controller (Fig. 5), and the
     chattering measure over every recorded episode: the distribution of the sign changes of
     v_rot and of beta over the last ``window`` steps.
@@ -472,8 +473,8 @@ def profiles_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, 
             ax.grid(alpha=0.3)
         axes[0, j].set_title(f"{CONTROLLER_NAME.get(name, name)}, pose {pose}", fontsize="medium")
         axes[0, j].legend(fontsize="x-small", loc="upper right")
-        v = report.sign_changes(traj[..., 5], mask, window).ravel()
-        b = report.sign_changes(traj[..., 4], mask, window).ravel()
+        v = measures.sign_changes(traj[..., 5], mask, window).ravel()
+        b = measures.sign_changes(traj[..., 4], mask, window).ravel()
         n_eps = v.size
         top = int(max(v.max(initial=0), b.max(initial=0)))
         bins = np.arange(-0.5, top + 1.5)
@@ -560,7 +561,7 @@ def study_figure(panels: Sequence[Mapping[str, Any]], linear: Mapping[str, Any] 
     """Greedy Q-RAN's success rate against each factor of a study, with 95% intervals.
 
     Args:
-      panels: ``report.factor_panels``: per panel ``title``, ``x`` (numbers, or cell names if
+      panels: ``studies.factor_panels``: per panel ``title``, ``x`` (numbers, or cell names if
         not ``numeric``), ``rate``, ``lo``, ``hi`` and ``default`` (the faithful point's index,
         drawn hollow, or None).
       linear: the linear controller's ``rate`` and ``ci`` (a band on every panel), or None.
@@ -618,8 +619,8 @@ def load_arrays(run_dir: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict
       PlotError: the directory or one of the two files is missing.
     """
     try:
-        run = report.load_run(run_dir)
-    except report.ReportError as err:  # the same one-line messages, as the plotting error
+        run = results.load_run(run_dir)
+    except results.RunDirError as err:  # the same one-line messages, as the plotting error
         raise PlotError(str(err)) from None
     return run.arrays, run.config
 
