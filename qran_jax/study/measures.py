@@ -1,9 +1,10 @@
 """Measures of recorded trajectories: chattering and path length (Section V-A, Figs. 4a and 5).
 
 Pure NumPy over the ``traj_<controller>`` arrays of metrics.npz (``traj_fields``, the task's
-``trajectory_fields``; x and y in mm, angles in degrees, v_rot in deg/s) and their masks: the sign changes of a signal over the
-last ``CHATTER_WINDOW`` steps of each episode (the linear controller's terminal chattering of
-Fig. 5a), the values there, and the length of each path in the (x, y) plane.
+``trajectory_fields``; x and y in mm, angles in degrees, v_rot in deg/s) and their masks: the
+sign changes of a signal over the last ``CHATTER_WINDOW`` steps of each episode (the linear
+controller's terminal chattering of Fig. 5a), the values there, and the length of each path in
+the (x, y) plane.
 """
 
 from __future__ import annotations
