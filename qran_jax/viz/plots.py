@@ -9,7 +9,6 @@ alpha / beta / v_rot profiles with chattering, the policy, success against swept
 
 from __future__ import annotations
 
-import itertools
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -35,19 +34,11 @@ DEFAULT_GAINS = (0.25, 0.35)  # K_alpha, K_beta of eq. (15), 1/s, where config.j
 MAX_SEEDS = 4  # rows of the policy figure
 
 
-def condition_labels(config_dict: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Each condition's sweep values, in the order of metrics.npz (the sweep's cartesian product
-    in config.json's key order, as ``config.conditions`` builds it)."""
-    sweep = config_dict.get("sweep") or {}
-    keys = list(sweep)
-    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*sweep.values())]
-
-
 def controller_gains(config_dict: Mapping[str, Any], condition: int = 0) -> tuple[float, float]:
     """(K_alpha, K_beta) of the linear prior (eq. 15, 1/s) for ``condition``: config.json's
     ``controller`` section, overridden by swept values; 0.25 and 0.35 if absent."""
     section = dict(config_dict.get("controller") or {})
-    labels = condition_labels(config_dict)
+    labels = results.condition_labels(config_dict)
     if condition < len(labels):
         section.update({k.partition(".")[2]: v for k, v in labels[condition].items()
                         if k.startswith("controller.")})
@@ -59,7 +50,7 @@ def _action_names(config_dict: Mapping[str, Any], condition: int, n_actions: int
     """The condition's actions as "+8 deg/s" (config.json's qlearning section, swept values
     first), or "action i" where config.json does not say."""
     actions = (config_dict.get("qlearning") or {}).get("actions")
-    labels = condition_labels(config_dict)
+    labels = results.condition_labels(config_dict)
     if condition < len(labels) and "qlearning.actions" in labels[condition]:
         actions = labels[condition]["qlearning.actions"]
     if actions is None or len(actions) != n_actions:
@@ -159,7 +150,7 @@ def policy_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, An
     fig.legend(handles=handles + ([line] if line is not None else []), loc="outside lower center",
                ncols=len(handles) + 1, fontsize="small", frameon=False)
     name = run_name or (config_dict.get("experiment") or {}).get("name", "run")
-    labels = condition_labels(config_dict)
+    labels = results.condition_labels(config_dict)
     what = ", ".join(f"{k}={v}" for k, v in labels[condition].items()) if condition < len(
         labels) else ""
     fig.suptitle(f"Run {name!r}, condition {condition}{': ' + what if what else ''}: "
@@ -226,7 +217,7 @@ def seed_band(values: np.ndarray, stat: str = "mean", level: float = 0.95,
 
 def condition_text(config_dict: Mapping[str, Any], condition: int) -> str:
     """"key=value, ..." of a condition's sweep labels ("" without a sweep)."""
-    labels = condition_labels(config_dict)
+    labels = results.condition_labels(config_dict)
     if condition >= len(labels):
         return ""
     return calibration.label_text(labels[condition])
@@ -509,7 +500,7 @@ def sweep_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, Any
     sweep = config_dict.get("sweep") or {}
     if not sweep:
         raise KeyError("no sweep in config.json")
-    labels = condition_labels(config_dict)
+    labels = results.condition_labels(config_dict)
     ctrls = [k[len("eval_"):-len("_success")] for k in arrays
              if k.startswith("eval_") and k.endswith("_success")]
     fig = Figure(figsize=(11.0, 4.2 * len(sweep)), layout="constrained")
