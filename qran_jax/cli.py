@@ -239,22 +239,22 @@ def _render(args: argparse.Namespace) -> int:
     """Replays one evaluation episode and writes it as an animation (docs/render.md)."""
     import time
 
-    from qran_jax.viz import render
+    from qran_jax.viz import render, replay
 
     if args.every is not None and args.every < 1:
         raise UsageError(f"--every {args.every}: allowed: 1 or more steps between frames")
     if not args.fps > 0:
         raise UsageError(f"--fps {args.fps}: allowed: more than 0 frames per second")
     try:
-        if args.batch not in render.BATCH_CHOICES:
-            raise render.RenderError(f"--batch {args.batch!r}; allowed: "
-                                     f"{', '.join(render.BATCH_CHOICES)}")
-        source = render.load_source(args.source, list(args.set or []))
-        choice = render.choose(source, args.controller, args.seed, args.pose, args.condition)
+        if args.batch not in replay.BATCH_CHOICES:
+            raise replay.RenderError(f"--batch {args.batch!r}; allowed: "
+                                     f"{', '.join(replay.BATCH_CHOICES)}")
+        source = replay.load_source(args.source, list(args.set or []))
+        choice = replay.choose(source, args.controller, args.seed, args.pose, args.condition)
         if args.batch == "saved":
-            render.check_saved(source, choice)
-        out = render.check_output(args.out or render.default_output(source, choice))
-    except render.RenderError as err:
+            replay.check_saved(source, choice)
+        out = replay.check_output(args.out or replay.default_output(source, choice))
+    except replay.RenderError as err:
         raise UsageError(str(err)) from None
     handle = None
     if args.mujoco:
@@ -263,15 +263,15 @@ def _render(args: argparse.Namespace) -> int:
             print(f"qran: note: no MuJoCo panel ({_one_line(why)}); {render.MUJOCO_HINT}; the "
                   "other panels are written", file=sys.stderr)
     start = time.perf_counter()
-    result = render.replay_checked(source, choice, args.batch,
+    result = replay.replay_checked(source, choice, args.batch,
                                    log=lambda line: print(line, file=sys.stderr))
     episode = result.episode
     if result.problems:
         print(f"qran: warning: the replay differs from {source.run_dir} (replayed "
-              f"{render.HOW[result.batch]}): {'; '.join(result.problems)}; the animation shows "
+              f"{replay.HOW[result.batch]}): {'; '.join(result.problems)}; the animation shows "
               "the replay", file=sys.stderr)
     elif result.checked:
-        how = f" ({render.HOW[result.batch]})" if result.batch != "seed" else ""
+        how = f" ({replay.HOW[result.batch]})" if result.batch != "seed" else ""
         print(f"replay matches {source.run_dir}{how}: {result.checked}")
     try:
         written = render.write(episode, out, args.every, args.fps,

@@ -8,8 +8,9 @@ each group's training phase), and written by ``results.write_run`` into
 ``qran reproduce`` measured in config.json's ``reproduce`` entry (docs/outputs.md). One progress
 line per experiment gives its time and an overall ETA. Then ``report.analyze`` tests each claim
 and ``report.render`` writes ``DIR/REPORT.md``, ``DIR/report.json`` and ``DIR/figures/*.png``,
-with each claim's episode strips (``make_strips``: ``render`` replays evaluation episodes of the
-trajectory seeds with the networks the run saved; nothing is trained again).
+with each claim's episode strips (``make_strips``: ``replay`` replays evaluation episodes of the
+trajectory seeds with the networks the run saved, ``render`` draws them; nothing is trained
+again).
 
 The studies beyond Section V (``report.STUDIES``: ``configs/studies/<study>.toml``, a base
 config plus a ``[study]`` table of parts; docs/studies.md) run only when ``--only`` names them
@@ -41,7 +42,7 @@ from qran_jax.run import compile_cache
 from qran_jax.study import report
 
 if TYPE_CHECKING:
-    from qran_jax.viz import render
+    from qran_jax.viz import replay
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
@@ -460,7 +461,7 @@ STRIP_FRAMES = 6  # frames of an episode strip in REPORT.md
 def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip], str]:
     """Draws a claim run's episode strips (``report.strip_episodes``) into ``fig_dir``.
 
-    Each episode is replayed with the run's saved networks (``render``, batch "saved") and
+    Each episode is replayed with the run's saved networks (``replay``, batch "saved") and
     checked against the run; nothing is trained again, so a strip whose networks the run did
     not save (a run made before they were saved) is left out.
 
@@ -469,18 +470,18 @@ def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip],
       controllers left out, "" if none).
     """
     from qran_jax.run.config import ConfigError
-    from qran_jax.viz import render
+    from qran_jax.viz import replay
 
     try:
-        source = render.load_source(run.path)
-    except (ConfigError, render.RenderError) as err:  # e.g. a config.json of an older version
+        source = replay.load_source(run.path)
+    except (ConfigError, replay.RenderError) as err:  # e.g. a config.json of an older version
         return [], f"Episode strips not drawn: {err}."
     strips, lacking = [], []
     for strip in report.strip_episodes(run):
         if strip.episode is not None:
             c, seed, pose = strip.episode
-            choice = render.choose(source, strip.controller, seed, pose, c)
-            if render.missing_nets(source, choice):  # nets are saved for every trajectory seed
+            choice = replay.choose(source, strip.controller, seed, pose, c)
+            if replay.missing_nets(source, choice):  # nets are saved for every trajectory seed
                 lacking.append(report.NAMES.get(strip.controller, strip.controller))
                 continue
             strip = _draw_strip(source, choice, strip, fig_dir, run.meta.get("device_kind"))
@@ -493,17 +494,17 @@ def make_strips(run: report.RunData, fig_dir: Path) -> tuple[list[report.Strip],
     return strips, note
 
 
-def _draw_strip(source: render.Source, choice: render.Choice, strip: report.Strip,
+def _draw_strip(source: replay.Source, choice: replay.Choice, strip: report.Strip,
                 fig_dir: Path, made_on: str | None = None) -> report.Strip:
     """``strip`` drawn from the replay of its episode with the saved networks, or with a line
     saying why not: the replay ends otherwise than the run's episode. A replay that ends as the
     run's but whose path differs by rounding (docs/render.md) is drawn, and the line says so."""
-    from qran_jax.viz import render
+    from qran_jax.viz import render, replay
 
     several = len(source.arrays["train_success"]) > 1
     where = (f"seed {choice.seed}, pose {choice.pose}"
              + (f", condition {choice.condition}" if several else ""))
-    checked = render.replay_checked(source, choice, "saved")
+    checked = replay.replay_checked(source, choice, "saved")
     episode, index = checked.episode, (choice.condition, choice.seed, choice.pose)
     recorded = (int(source.arrays[f"eval_{choice.controller}_steps"][index]),
                 bool(source.arrays[f"eval_{choice.controller}_success"][index]))

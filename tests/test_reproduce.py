@@ -153,12 +153,12 @@ def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
 
 def _no_training(monkeypatch) -> None:
     from qran_jax.run import engine
-    from qran_jax.viz import render
+    from qran_jax.viz import replay
 
     def refuse(*args, **kwargs):
         raise AssertionError("trained")
 
-    monkeypatch.setattr(render, "trained_nets", refuse)
+    monkeypatch.setattr(replay, "trained_nets", refuse)
     monkeypatch.setattr(engine.Program, "train", refuse)
 
 

@@ -1,1 +1,1 @@
-"""Pictures: figures of runs and reports (``plots``) and replayed episodes (``render``)."""
+"""Pictures: figures of runs and reports (``plots``), episodes replayed (``replay``), drawn (``render``)."""
