@@ -17,29 +17,6 @@ from qran_jax.viz import render, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = str(ROOT / "configs" / "quickstart.toml")
-# Camera sensing (the camera panel needs images, the replay the seed's noise key), 2 seeds, 2
-# short episodes, one seed's trajectories (and nets) saved, a small net. Q-RAN alone: the linear
-# controller is rendered from a config. The renders of the run that retrain use --batch run: the
-# run's shapes, so this process compiles the training once.
-TINY = ["--seeds", "2", "--set", "experiment.train_episodes=2", "--set", "experiment.eval_poses=2",
-        "--set", "env.t_max=60", "--set", "ran.capacity=32", "--set",
-        "experiment.trajectory_seeds=1", "--set", "experiment.chunk_steps=200", "--set",
-        'experiment.controllers=["qran"]', "--quiet"]
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("render") / "tiny"
-    assert cli.main(["run", QUICK, *TINY, "--out", str(out)]) == 0
-    return out
-
-
-@pytest.fixture(scope="module")
-def episode(tiny_run) -> replay.Episode:
-    source = replay.load_source(tiny_run)
-    return replay.replay(source, replay.choose(source, "qran", 0, 0), batch="run")
-
-
 def test_gif_replays_the_runs_episode(tiny_run, tmp_path, capsys):
     out = tmp_path / "episode.gif"
     assert cli.main(["render", str(tiny_run), "--controller", "qran", "--seed", "0", "--pose",

@@ -16,27 +16,6 @@ from qran_jax.run import engine, results
 from qran_jax.viz import replay
 
 ROOT = Path(__file__).resolve().parents[1]
-QUICK = str(ROOT / "configs" / "quickstart.toml")
-# Camera sensing (the replay needs the seed's noise key), 2 seeds, 2 short episodes, one seed's
-# trajectories (and nets) saved, a small net. Q-RAN alone. The renders of the run that retrain use
-# --batch run: the run's shapes, so this process compiles the training once.
-TINY = ["--seeds", "2", "--set", "experiment.train_episodes=2", "--set", "experiment.eval_poses=2",
-        "--set", "env.t_max=60", "--set", "ran.capacity=32", "--set",
-        "experiment.trajectory_seeds=1", "--set", "experiment.chunk_steps=200", "--set",
-        'experiment.controllers=["qran"]', "--quiet"]
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("replay") / "tiny"
-    assert cli.main(["run", QUICK, *TINY, "--out", str(out)]) == 0
-    return out
-
-
-@pytest.fixture(scope="module")
-def episode(tiny_run) -> replay.Episode:
-    source = replay.load_source(tiny_run)
-    return replay.replay(source, replay.choose(source, "qran", 0, 0), batch="run")
 
 
 def _one_line(err: str, prefix: str) -> str:
