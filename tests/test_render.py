@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import math
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import jax
 import numpy as np
 import pytest
 from PIL import Image
+from test_layout import import_graph
 
 from qran_jax import cli
 from qran_jax.tasks.docking import vision
@@ -17,6 +17,8 @@ from qran_jax.viz import render, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = str(ROOT / "configs" / "quickstart.toml")
+
+
 def test_gif_replays_the_runs_episode(tiny_run, tmp_path, capsys):
     out = tmp_path / "episode.gif"
     assert cli.main(["render", str(tiny_run), "--controller", "qran", "--seed", "0", "--pose",
@@ -137,13 +139,5 @@ def test_mujoco_panel_shows_each_frames_renders(episode):
 
 
 def test_only_the_cli_imports_render():
-    pkg = ROOT / "qran_jax"
-    importers = set()
-    for path in pkg.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = ([f"{node.module}.{a.name}" for a in node.names] + [node.module]
-                     if isinstance(node, ast.ImportFrom) and node.module else
-                     [a.name for a in node.names] if isinstance(node, ast.Import) else [])
-            if "qran_jax.viz.render" in names:
-                importers.add(path.relative_to(pkg).as_posix())
-    assert importers == {"cli.py", "reproduce.py"}  # the command line, the report's strips
+    importers = {m for m, deps in import_graph().items() if "qran_jax.viz.render" in deps}
+    assert importers == {"qran_jax.cli", "qran_jax.reproduce"}  # the command line, the report's strips

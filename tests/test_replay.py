@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import ast
 import shutil
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
+from test_layout import import_graph
 
 from qran_jax import cli
 from qran_jax.learn import mlp_q, qlearning, ran
 from qran_jax.run import engine, results
 from qran_jax.viz import replay
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _one_line(err: str, prefix: str) -> str:
@@ -217,13 +214,6 @@ def test_missing_or_unusable_sources_and_outputs(tiny_run, tmp_path, capsys):
 
 
 def test_only_the_commands_and_render_import_replay():
-    pkg = ROOT / "qran_jax"
-    importers = set()
-    for path in pkg.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = ([f"{node.module}.{a.name}" for a in node.names] + [node.module]
-                     if isinstance(node, ast.ImportFrom) and node.module else
-                     [a.name for a in node.names] if isinstance(node, ast.Import) else [])
-            if "qran_jax.viz.replay" in names:
-                importers.add(path.relative_to(pkg).as_posix())
-    assert importers == {"cli.py", "reproduce.py", "viz/render.py"}  # the commands, the drawing
+    importers = {m for m, deps in import_graph().items() if "qran_jax.viz.replay" in deps}
+    # the commands and the drawing
+    assert importers == {"qran_jax.cli", "qran_jax.reproduce", "qran_jax.viz.render"}
