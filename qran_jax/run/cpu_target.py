@@ -1,18 +1,21 @@
 """The instruction set XLA:CPU compiles for, and the fingerprint of the CPU a run's floats came from.
 
 XLA:CPU writes code for the host's own instruction set unless told otherwise. On a CPU with
-AVX-512 it vectorizes the same loops 16 float32 lanes wide instead of 8, so some float32 sums add
-in another order and round otherwise, and Table I's chaotic learner turns one ulp into another
-episode: the pinned run of tests/test_engine.py, written on an AVX2 AMD EPYC, gave the supervised
-RAN's episode 625 steps instead of 626 on an AVX-512 Intel Xeon, and the quickstart's Q-RAN rate
-0.039 instead of 0.087 (docs/benchmarks.md, "Portability").
+AVX-512 it writes other vector code for the same loops (other instructions, other reduction
+orders; which of them matters was not measured), so some float32 sums round otherwise, and
+Table I's chaotic learner turns one ulp into another episode: the pinned run of
+tests/test_engine.py, written on an AVX2 AMD EPYC, gave the supervised RAN's episode 625 steps
+instead of 626 on an AVX-512 Intel Xeon, and the quickstart's Q-RAN rate 0.039 instead of 0.087
+(docs/benchmarks.md, "Portability").
 
 XLA's ``--xla_cpu_max_isa`` caps the instruction set. It is read from ``XLA_FLAGS`` when the CPU
 backend starts; as a per-program compile option it is accepted and ignored (jaxlib 0.10). So
 ``apply``, run when qran_jax is imported, appends ``--xla_cpu_max_isa=AVX2`` to ``XLA_FLAGS``
 on an x86-64 host, unless the backend has already started or ``XLA_FLAGS`` names a cap of its own.
-Every x86-64 CPU since 2013 (Haswell, Zen) has AVX2 with FMA, so with the cap they all run the
-same code: the quickstart gives 0.087 and the pins hold on both CPU models measured.
+Every x86-64 CPU since 2013 (Haswell, Zen) has AVX2 with FMA; with the cap the two CPU models
+measured (an AMD EPYC, an AVX-512 Intel Xeon) give the same numbers: the pins hold and the
+quickstart gives 0.087 on both. (LLVM still tunes for the host's CPU model within the cap, so
+other models may yet differ: the pins' fallback covers that.)
 ``QRAN_CPU_ISA`` chooses another cap (one of ``ISAS``) or ``native`` (none).
 """
 
