@@ -3,14 +3,15 @@
 # (ignored by git), small enough to carry (the device tool carries 64 MiB; the jaxlib wheel is
 # 85 MB, stripped and xz-packed about 46 MB). The device image has another jax (0.11): the
 # pinned runs' key names the jaxlib, so checking them on the device's CPU needs this one.
-# Here, once:  bash experiments/jaxlib_for_device.sh          (about 4 minutes on 2 cores)
+# Here, once, with the venv active:  bash experiments/jaxlib_for_device.sh   (about 4 minutes)
 # There:       mkdir -p /tmp/site && tar -xJf .jaxwhl/jaxlib.tar.xz -C /tmp/site &&
 #              python3 -m pip install -q --no-index --no-deps --target /tmp/site .jaxwhl/jax-*.whl
 #              export PYTHONPATH=/tmp/site:$PWD JAX_PLATFORMS=cpu
 #              python3 experiments/pin_portability.py
 set -euo pipefail
 cd "$(dirname "$0")/.."
-version=$(python3 -c "import jaxlib; print(jaxlib.__version__)")
+version=$(python3 -c "import jaxlib; print(jaxlib.__version__)") || {
+  echo "jaxlib_for_device.sh: no jaxlib in python3: activate the project's venv first" >&2; exit 2; }
 grep -qx '/.jaxwhl/' .git/info/exclude 2>/dev/null || echo '/.jaxwhl/' >> .git/info/exclude
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
