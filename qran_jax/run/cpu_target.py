@@ -72,6 +72,8 @@ def _flag_in(flags: str) -> str | None:
 
 
 def _backend_started() -> bool:
+    if "jax" not in sys.modules:  # no backend without jax; importing it here would cost start-up
+        return False
     try:
         from jax._src import xla_bridge
         return bool(xla_bridge.backends_are_initialized())
