@@ -14,6 +14,7 @@ from qran_jax.learn import qlearning, ran
 from qran_jax.run import config as C
 from qran_jax.run import engine, policy_probe, results
 from qran_jax.tasks import docking
+from qran_jax.tasks.docking.task import TASK as DOCKING
 
 ROOT = Path(__file__).resolve().parents[1]
 RAN = ran.RANConfig(capacity=8, input_dim=3)
@@ -85,35 +86,35 @@ def test_constructed_net_outside_the_box_and_range_is_flagged():
     # one neuron at the grid node alpha = beta = 0 (x = 0.5, 0.5), u = -8, with Q = 3 there;
     # the other centred outside the box
     sick = net_with([[0.5, 0.5, 0.0], [1.5, 0.5, 1.0]], [3.0, 0.1], width=0.05)
-    h = policy_probe.health(RAN, sick, Q, ENV, train_log(), n_grid=9)
+    h = policy_probe.health(DOCKING, RAN, sick, Q, ENV, train_log(), n_grid=9)
     assert float(h["max_abs_q"]) == pytest.approx(3.0, rel=1e-5)
     # one grid point of 9 x 9 x 2 lies outside (the neuron is narrow)
     assert float(h["q_outside_grid"]) == pytest.approx(1 / 162)
     assert bool(h["flag_centres_outside"]) and bool(h["flag_q_outside"])
     assert bool(h["flag_max_abs_q"]) and not bool(h["flag_no_failure_insertion"])
     healthy = net_with([[0.5, 0.5, 0.0], [0.2, 0.9, 1.0]], [0.3, -0.1], bias=0.1)
-    h = policy_probe.health(RAN, healthy, Q, ENV, train_log(), n_grid=9)
+    h = policy_probe.health(DOCKING, RAN, healthy, Q, ENV, train_log(), n_grid=9)
     assert float(h["q_outside_grid"]) == 0.0 and float(h["max_abs_q"]) < 0.5
     assert not any(bool(h[k]) for k in h if k.startswith("flag_"))
     # below the range: Q = -0.5 < -0.399 - tol
     low = net_with([[0.5, 0.5, 1.0]], [-0.5], width=0.05)
-    h = policy_probe.health(RAN, low, Q, ENV, train_log(), n_grid=9)
+    h = policy_probe.health(DOCKING, RAN, low, Q, ENV, train_log(), n_grid=9)
     assert bool(h["flag_q_outside"]) and not bool(h["flag_max_abs_q"])  # |Q| = 0.5 < 1 + tol
 
 
 def test_non_finite_q_and_training_counters_are_flagged():
     nan_net = net_with([[0.5, 0.5, 0.0]], [np.nan])
-    h = policy_probe.health(RAN, nan_net, Q, ENV, train_log(), n_grid=5)
+    h = policy_probe.health(DOCKING, RAN, nan_net, Q, ENV, train_log(), n_grid=5)
     assert np.isnan(float(h["max_abs_q"])) and bool(h["flag_max_abs_q"])
     empty = ran.init(RAN)
-    h = policy_probe.health(RAN, empty, Q, ENV, train_log(failures=3, q_outside=7, max_abs_q=2.0,
+    h = policy_probe.health(DOCKING, RAN, empty, Q, ENV, train_log(failures=3, q_outside=7, max_abs_q=2.0,
                                                          steps=70), n_grid=5)
     assert bool(h["flag_no_failure_insertion"]) and bool(h["flag_q_outside"])
     assert bool(h["flag_max_abs_q"]) and float(h["q_outside_train"]) == pytest.approx(0.1)
-    h = policy_probe.health(RAN, empty, Q, ENV, train_log(failures=3, insertions=1), n_grid=5)
+    h = policy_probe.health(DOCKING, RAN, empty, Q, ENV, train_log(failures=3, insertions=1), n_grid=5)
     assert not bool(h["flag_no_failure_insertion"])
     grid = ran.RANConfig(capacity=8, growth="fixed_grid")
-    h = policy_probe.health(grid, empty, Q, ENV, train_log(failures=3), n_grid=5)
+    h = policy_probe.health(DOCKING, grid, empty, Q, ENV, train_log(failures=3), n_grid=5)
     assert not bool(h["flag_no_failure_insertion"])  # a baseline that never grows
 
 

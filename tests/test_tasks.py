@@ -96,6 +96,9 @@ LINE = protocol.Task(
     demonstration=lambda key, reset_key, cond: (jnp.zeros((1, 1)), jnp.zeros((1,))),
     reward_levels=lambda params: (1.0, -0.2, -0.01, params.t_max),
     trajectory_fields=("x",), trajectory_row=lambda info, obs, action: obs[:1],
+    params_type=LineParams, resolve_env=protocol.plain_env, states=("alpha_beta",), defaults=(),
+    check_actions=lambda actions, params: None,
+    health_obs=lambda params, form, n_grid: jnp.zeros((1, n_grid, 2)),
 )
 
 

@@ -14,6 +14,7 @@ from qran_jax.learn import qlearning, ran
 from qran_jax.run import config as C
 from qran_jax.run import engine, policy_probe
 from qran_jax.tasks import docking
+from qran_jax.tasks.docking import task as docking_task
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = docking.EnvParams()
@@ -87,7 +88,7 @@ def test_state_with_p_hat_and_input_dims():
     # the health grid takes P slices, the Q grid stays (G, G, A)
     qg, _, _ = policy_probe.q_grid(RAN, net, q, ENV, 5)
     assert qg.shape == (5, 5, 2)
-    assert policy_probe._health_obs(q, ENV, 5).shape == (policy_probe.P_SLICES * 5, 5, 3)
+    assert docking_task.health_obs(ENV, q.state, 5).shape == (docking_task.P_SLICES * 5, 5, 3)
 
 
 def _lms_case(cfg, seed=0, scale=1.0):

@@ -31,7 +31,8 @@ EPSILON_DECAYS = ("constant", "literal", "exponential")
 EPSILON_UNITS = ("episode", "step")
 TIMEOUTS = ("bootstrap", "terminal")
 Q_FORMS = ("joint", "per_action")
-STATES = ("alpha_beta", "alpha_beta_p")
+# the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
+STATES = ("alpha_beta", "alpha_beta_p", "observation")
 APPROXIMATORS = ("ran", "mlp")
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
@@ -43,7 +44,8 @@ class QConfig:
     """Q-learning hyperparameters. Defaults are the paper's Table I.
 
     Attributes:
-      actions: the discrete rotational velocities A, deg/s (static: it sets the Q-vector size).
+      actions: the discrete action set A (static: it sets the Q-vector size): the docking
+        task's rotational velocities, deg/s; a gymnax task's action indices.
       gamma: discount factor of eq. (5).
       epsilon0: exploration rate epsilon_0 of eq. (3).
       epsilon_decay: "constant" (epsilon = epsilon0), "literal" (eq. 11 as printed:
@@ -57,7 +59,8 @@ class QConfig:
       q_form: "joint" (the paper: one network over x = [s, u], eq. 2) or "per_action" (one
         network per action u over x = s; a sample of action u only ever changes u's network).
       state: the learner's state s: "alpha_beta" (the paper, Section IV-C: [alpha, beta]) or
-        "alpha_beta_p" ([alpha, beta, P_hat], P_hat normalized by its range, 0..60 deg). The
+        "alpha_beta_p" ([alpha, beta, P_hat], P_hat normalized by its range, 0..60 deg) on the
+        docking task; "observation" (the whole observation in its box) on other tasks. The
         network's input dimension follows (``input_dim``); ``ran.input_dim`` is not read.
       reward_scale: multiplies every reward the learner sees (its targets, eq. 5), not the env's
         rewards or returns; 1.0 is the paper.
@@ -149,17 +152,28 @@ def action_features(config: QConfig) -> jax.Array:
     return (u - u.min()) / (u.max() - u.min())
 
 
-def state_dim(config: QConfig) -> int:
-    """Dimension m of the learner's state s: 2 ([alpha, beta], the paper) or 3 (with P_hat)."""
+def state_dim(config: QConfig, m: int | None = None) -> int:
+    """Dimension m of the learner's state s: ``m`` if given (the task's, as the agent knows it
+    from an observation), else 2 ([alpha, beta], the paper) or 3 (with P_hat).
+
+    Raises:
+      ValueError: ``state = "observation"`` without ``m`` (only the task knows its size).
+    """
+    if m is not None:
+        return m
+    if config.state == "observation":
+        raise ValueError("qlearning.state = 'observation': the state's size is the task's; "
+                         "pass m")
     return 3 if config.state == "alpha_beta_p" else 2
 
 
-def input_dim(config: QConfig) -> int:
+def input_dim(config: QConfig, m: int | None = None) -> int:
     """Input dimension of one Q-network: m + 1 for x = [s, u] ("joint"), m per action."""
-    return state_dim(config) + (1 if config.q_form == "joint" else 0)
+    return state_dim(config, m) + (1 if config.q_form == "joint" else 0)
 
 
-def grid_centres(ran_config: ran.RANConfig, config: QConfig) -> tuple[jax.Array, jax.Array]:
+def grid_centres(ran_config: ran.RANConfig, config: QConfig, m: int | None = None
+                 ) -> tuple[jax.Array, jax.Array]:
     """The fixed-grid baseline's neurons: a uniform grid over the state box [0, 1]^m.
 
     ``ran.grid_per_dim`` nodes per state dimension (spacing h = 1 / (g - 1)); in the joint form
@@ -169,7 +183,7 @@ def grid_centres(ran_config: ran.RANConfig, config: QConfig) -> tuple[jax.Array,
     Returns:
       (centres [N, input_dim], width []): N = g^m (per action) or A g^m (joint).
     """
-    g, m = ran_config.grid_per_dim, state_dim(config)
+    g, m = ran_config.grid_per_dim, state_dim(config, m)
     axis = jnp.linspace(0.0, 1.0, g)
     pts = jnp.stack(jnp.meshgrid(*([axis] * m), indexing="ij"), axis=-1).reshape(-1, m)
     width = ran_config.kappa / (g - 1)
@@ -180,51 +194,54 @@ def grid_centres(ran_config: ran.RANConfig, config: QConfig) -> tuple[jax.Array,
         [jnp.concatenate([pts, jnp.full((pts.shape[0], 1), ui)], axis=-1) for ui in u]), width
 
 
-def grid_size(ran_config: ran.RANConfig, config: QConfig) -> int:
+def grid_size(ran_config: ran.RANConfig, config: QConfig, m: int | None = None) -> int:
     """Neurons of one fixed-grid net: g^m per action net, A g^m for the joint net."""
-    per_net = ran_config.grid_per_dim ** state_dim(config)
+    per_net = ran_config.grid_per_dim ** state_dim(config, m)
     return per_net * (len(config.actions) if config.q_form == "joint" else 1)
 
 
-def check_net(ran_config: ran.RANConfig, config: QConfig) -> None:
+def check_net(ran_config: ran.RANConfig, config: QConfig, m: int | None = None) -> None:
     """Raises ValueError, naming the fields, if the fixed grid does not fit ``ran.capacity``.
 
     A check across the [ran] and [qlearning] sections, so no single config class can make it;
     ``init_net`` calls it (at trace time, before any step runs).
     """
     if config.approximator == "ran" and ran_config.growth == "fixed_grid" and (
-            grid_size(ran_config, config) > ran_config.capacity):
+            grid_size(ran_config, config, m) > ran_config.capacity):
         raise ValueError(
             f"ran.growth = 'fixed_grid' with ran.grid_per_dim = {ran_config.grid_per_dim} needs "
-            f"{grid_size(ran_config, config)} neurons per net (qlearning.state = "
+            f"{grid_size(ran_config, config, m)} neurons per net (qlearning.state = "
             f"{config.state!r}, q_form = {config.q_form!r}); ran.capacity = "
             f"{ran_config.capacity} is too small")
 
 
-def _init_ran(ran_config: ran.RANConfig, config: QConfig) -> ran.RANState:
+def _init_ran(ran_config: ran.RANConfig, config: QConfig, m: int | None) -> ran.RANState:
     """One RAN of the Q-function with the input dimension the state and form give."""
-    check_net(ran_config, config)
-    if ran_config.input_dim != input_dim(config):
-        ran_config = dataclasses.replace(ran_config, input_dim=input_dim(config))
+    check_net(ran_config, config, m)
+    if ran_config.input_dim != input_dim(config, m):
+        ran_config = dataclasses.replace(ran_config, input_dim=input_dim(config, m))
     if ran_config.growth == "fixed_grid":
-        centres, width = grid_centres(ran_config, config)
+        centres, width = grid_centres(ran_config, config, m)
         return ran.init_fixed(ran_config, centres, width)
     return ran.init(ran_config)
 
 
-def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array) -> QNet:
+def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array,
+             m: int | None = None) -> QNet:
     """A fresh Q-network: all Q(s, u) = 0 (Section III; the empty RAN has K = 0 neurons).
 
     Args:
       ran_config: the RAN's hyperparameters (``capacity`` is per network).
       config: form, state and approximator.
       key: initializes the MLP's hidden layers (unused by the RAN).
+      m: the learner's state dimension (``state_dim``; needed for ``state = "observation"``).
     """
     n_actions = len(config.actions)
     if config.approximator == "mlp":
         out = 1 if config.q_form == "joint" else n_actions
-        return mlp_q.init(key, input_dim(config), config.mlp_hidden, out, config.mlp_optimizer)
-    net = _init_ran(ran_config, config)
+        return mlp_q.init(key, input_dim(config, m), config.mlp_hidden, out,
+                          config.mlp_optimizer)
+    net = _init_ran(ran_config, config, m)
     if config.q_form == "joint":
         return net
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (n_actions, *jnp.shape(x))), net)
@@ -378,6 +395,9 @@ def return_bounds(config: QConfig, levels: tuple[Any, Any, Any, Any]
     Defaults (t_max = 1000): [-0.3990, 1]; a time-out then a failure, -0.2 - 0.99 * 0.2 = -0.398,
     comes close. All of it times k. At gamma = 1 the geometric sums are infinite (bounds +-inf).
 
+    A task whose levels are unknown (NaN; a gymnax environment without a stated ``Spec``) has
+    no range: (-inf, inf), so no Q-value counts as outside it.
+
     Args:
       config: the learner's discount, reward scale and time-out reading.
       levels: the task's (r_g, r_f, r_s, t_max): goal, failure and step rewards and the time
@@ -396,7 +416,8 @@ def return_bounds(config: QConfig, levels: tuple[Any, Any, Any, Any]
         repeat = gamma ** t_max
         lo = lo + _geometric_sum(jnp.minimum(0.0, r_f - r_s), repeat)
         hi = hi + _geometric_sum(jnp.maximum(0.0, r_f - r_s), repeat)
-    return lo, hi
+    unknown = jnp.isnan(r_g) | jnp.isnan(r_f) | jnp.isnan(r_s)
+    return jnp.where(unknown, -jnp.inf, lo), jnp.where(unknown, jnp.inf, hi)
 
 
 def outside_range(q: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:

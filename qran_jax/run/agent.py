@@ -102,6 +102,12 @@ def learner_state(cond: Condition, obs: jax.Array) -> jax.Array:
     return task_of(cond).learner_state(obs, cond.env, cond.q.state)
 
 
+def state_dim(cond: Condition) -> int:
+    """The dimension of the learner's state on the condition's task (from a reset's shape)."""
+    obs = jax.eval_shape(lambda k: task_of(cond).reset(k, cond.env)[0], jax.random.key(0))
+    return jax.eval_shape(lambda o: learner_state(cond, o), obs).shape[-1]
+
+
 def needs_supervised(cond: Condition, evaluated: tuple[str, ...]) -> bool:
     """Whether the supervised RAN controller must be trained: it is the prior or is evaluated."""
     return cond.q.prior == "ran" or "ran" in evaluated
@@ -247,7 +253,8 @@ def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
     c = setup.cond
     return Agent(
         env_state=env_state, obs=obs,
-        net=qlearning.init_net(c.ran, c.q, jax.random.fold_in(setup.key, Q_INIT)),
+        net=qlearning.init_net(c.ran, c.q, jax.random.fold_in(setup.key, Q_INIT),
+                               state_dim(c)),
         prior_net=supervised_net(setup, needs_sup),
         steps=jnp.zeros((), jnp.int32), episode=jnp.zeros((), jnp.int32),
         ep_return=jnp.zeros((), jnp.result_type(float)), ep_steps=jnp.zeros((), jnp.int32),

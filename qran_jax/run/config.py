@@ -7,6 +7,11 @@ keys are ``"section.field"`` and whose values are lists: the experiment runs the
 Every key is checked: unknown keys, wrong types, out-of-range and non-finite values raise
 ``ConfigError`` with one line naming the key and what is allowed; every swept value is checked on
 top of the rest of its section.
+
+``[env] task`` names the task (``qran_jax.tasks.get``; "docking" by default): its ``Task``
+gives the ``[env]`` section's class, fills the table in (the docking task's profile), sets its
+own defaults of other sections (a gymnax task: no prior, the whole observation as the state)
+and checks the priors, controllers, state form and actions a config asks of it.
 """
 
 from __future__ import annotations
@@ -24,11 +29,13 @@ from typing import Any
 
 import jax
 
+from qran_jax import tasks
 from qran_jax.base.validate import check_choice, check_int, check_range
 from qran_jax.learn import qlearning, ran
+from qran_jax.tasks import protocol
 from qran_jax.tasks.docking import EnvParams
 from qran_jax.tasks.docking.controllers import ControllerParams
-from qran_jax.tasks.docking.profiles import DEFAULT_PROFILE, PROFILES
+from qran_jax.tasks.docking.profiles import DEFAULT_PROFILE
 
 CONTROLLERS = ("linear", "ran", "qran")
 INT_RANGE = (-(2**31), 2**31 - 1)  # every integer field ends up in an int32 array or a shape
@@ -114,6 +121,7 @@ jax.tree_util.register_dataclass(
 )
 
 
+# The section classes; ``[env]``'s is the task's (``Task.params_type``; docking's here).
 SECTIONS: dict[str, type] = {
     "experiment": ExperimentConfig,
     "env": EnvParams,
@@ -151,12 +159,13 @@ class Config:
     supervised: SupervisedConfig
     supervised_ran: ran.RANConfig
     sweep: tuple[tuple[str, tuple[Any, ...]], ...] = ()
-    env_profile: str = DEFAULT_PROFILE
+    env_profile: str = DEFAULT_PROFILE  # "" for a task without profiles
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of every resolved value (``env.profile`` names the profile)."""
         out = {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
-        out["env"] = {"profile": self.env_profile, **out["env"]}
+        if self.env_profile:
+            out["env"] = {"profile": self.env_profile, **out["env"]}
         out["sweep"] = {key: list(values) for key, values in self.sweep}
         return out
 
@@ -208,9 +217,10 @@ def _coerce(where: str, value: Any, hint: Any) -> Any:
     raise ConfigError(f"{where} = {_show(value)}: expected {name}")
 
 
-def build_section(section: str, table: Mapping[str, Any]) -> Any:
-    """Builds one section's dataclass from a TOML table, checking keys, types and ranges."""
-    cls = SECTIONS[section]
+def build_section(section: str, table: Mapping[str, Any], cls: type | None = None) -> Any:
+    """Builds one section's dataclass (``cls``, by default ``SECTIONS[section]``) from a TOML
+    table, checking keys, types and ranges."""
+    cls = cls or SECTIONS[section]
     hints = typing.get_type_hints(cls)
     allowed = [f.name for f in dataclasses.fields(cls)]
     kwargs = dict(SECTION_DEFAULTS.get(section, {}))
@@ -254,14 +264,52 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
     return raw
 
 
-def _with_profile(table: Mapping[str, Any]) -> tuple[dict[str, Any], str]:
-    """The ``[env]`` table over its profile's values, and the profile's name."""
-    table = dict(table)
-    name = table.pop("profile", DEFAULT_PROFILE)
-    if not isinstance(name, str) or name not in PROFILES:
-        raise ConfigError(f"[env] profile = {name!r} is not a simulation profile; "
-                          f"allowed: {', '.join(PROFILES)}")
-    return {**PROFILES[name], **table}, name
+def task_of_table(table: Mapping[str, Any]) -> protocol.Task:
+    """The task an ``[env]`` table names (``task``, "docking" if absent), or ConfigError."""
+    name = table.get("task", "docking")
+    if not isinstance(name, str):
+        raise ConfigError(f"[env] task = {_show(name)}: expected str")
+    try:
+        return tasks.get(name)
+    except ValueError as err:
+        raise ConfigError(f"[env] task: {err}" if "[env]" not in str(err) else str(err)) from None
+
+
+def _with_task(raw: Mapping[str, Any]) -> tuple[dict[str, Any], protocol.Task, str]:
+    """``raw`` with the task's section defaults under its tables and its ``[env]`` table
+    resolved (``Task.resolve_env``), the task, and the profile's name ("" if none)."""
+    task = task_of_table(raw.get("env", {}))
+    try:
+        env_table, profile = task.resolve_env(raw.get("env", {}))
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in raw.items()}
+    for key, value in task.defaults:
+        section, _, field = key.partition(".")
+        out.setdefault(section, {}).setdefault(field, value)
+    out["env"] = env_table
+    return out, task, profile
+
+
+def check_task(config: Config) -> None:
+    """Raises ConfigError if a single condition asks its task for what it has not: a prior or
+    an evaluated controller it lacks, a state form it does not read, or actions not its own."""
+    task = tasks.get(config.env.task)
+    q, named = config.qlearning, f"task {config.env.task!r}"
+    if q.prior not in (*task.priors, "none"):
+        raise ConfigError(f"[qlearning] prior = {q.prior!r} is not a prior of {named}; "
+                          f"allowed: {', '.join((*task.priors, 'none'))}")
+    for name in config.experiment.controllers:
+        if name not in (*task.priors, "qran"):
+            raise ConfigError(f"[experiment] controllers: {name!r} is not a controller of "
+                              f"{named}; allowed: {', '.join((*task.priors, 'qran'))}")
+    if q.state not in task.states:
+        raise ConfigError(f"[qlearning] state = {q.state!r} is not a state of {named}; "
+                          f"allowed: {', '.join(task.states)}")
+    try:
+        task.check_actions(q.actions, config.env)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
 
 def _check_sweep(table: Mapping[str, Any], parts: Mapping[str, Any]
@@ -272,6 +320,9 @@ def _check_sweep(table: Mapping[str, Any], parts: Mapping[str, Any]
         if key == "env.profile":
             raise ConfigError("[sweep] 'env.profile': profiles are not swept (the [env] keys "
                               "would override them); run each with --set env.profile=NAME")
+        if key == "env.task":
+            raise ConfigError("[sweep] 'env.task': tasks are not swept (each has its own [env] "
+                              "section); run each with --set env.task=NAME")
         section, _, field = key.partition(".")
         if section not in SWEEPABLE or not field:
             raise ConfigError(
@@ -281,7 +332,7 @@ def _check_sweep(table: Mapping[str, Any], parts: Mapping[str, Any]
             raise ConfigError(f"[sweep] {key!r} = {_show(values)}: expected a non-empty list of values")
         base = dataclasses.asdict(parts[section])
         for value in values:  # each value must be valid with the rest of its section
-            build_section(section, {**base, field: value})
+            build_section(section, {**base, field: value}, type(parts[section]))
         axes.append((key, tuple(values)))
     return tuple(axes)
 
@@ -308,11 +359,13 @@ def from_dict(raw: Mapping[str, Any]) -> Config:
     study file's ``[study]``) are ignored here.
     """
     _check_tables(raw)
-    env_table, profile = _with_profile(raw.get("env", {}))
-    parts = {name: build_section(name, env_table if name == "env" else raw.get(name, {}))
+    raw, task, profile = _with_task(raw)
+    parts = {name: build_section(name, raw.get(name, {}),
+                                 task.params_type if name == "env" else None)
              for name in SECTIONS}
     config = Config(**parts, sweep=_check_sweep(raw.get("sweep", {}), parts),
                     env_profile=profile)
+    check_task(config)
     _check_combinations(config)
     return config
 
@@ -372,6 +425,9 @@ def conditions(config: Config) -> list[tuple[dict[str, Any], Config]]:
             changes = {k.partition(".")[2]: v for k, v in labels.items() if k.startswith(name + ".")}
             if changes:
                 current = dataclasses.asdict(getattr(config, name))
-                parts[name] = build_section(name, {**current, **changes})
-        out.append((labels, dataclasses.replace(config, sweep=(), **parts)))
+                parts[name] = build_section(name, {**current, **changes},
+                                            type(getattr(config, name)))
+        single = dataclasses.replace(config, sweep=(), **parts)
+        check_task(single)
+        out.append((labels, single))
     return out

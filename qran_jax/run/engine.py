@@ -177,8 +177,10 @@ def outside_batch(setups: Setup, nets) -> jax.Array:
 @cpu_tuning.jit(static_argnames=("n_grid",))
 def health_batch(setups: Setup, nets, health, n_grid: int) -> dict[str, jax.Array]:
     """``policy_probe.health`` of every row: [rows] measures and flags (``HEALTH_NAMES``)."""
-    return jax.vmap(lambda s, n, h: policy_probe.health(s.cond.ran, n, s.cond.q, s.cond.env, h,
-                                                        n_grid))(setups, nets, health)
+    task = task_of(setups.cond)
+    return jax.vmap(lambda s, n, h: policy_probe.health(task, s.cond.ran, n, s.cond.q,
+                                                        s.cond.env, h, n_grid))(
+        setups, nets, health)
 
 
 @cpu_tuning.jit(static_argnames=("n_grid",))
@@ -520,6 +522,8 @@ class Program:
 
         Visited states are the alpha_hat, beta_hat columns of the recorded evaluation
         trajectories of "linear" if it was evaluated, else of "qran" (none: agreement is NaN).
+        A task without the docking task's policy grid (``Task.policy_grid``) gets the
+        centres and health measures alone.
 
         Returns:
           ``centres_outside`` [agents] float32; ``q_grid`` [rows, G, G, A] and ``agreement``
@@ -529,11 +533,13 @@ class Program:
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
         k = min(exp.trajectory_seeds, exp.seeds)
         outside = sharding.gather(outside_batch(setups, agents.net))[:n_real]
-        axes = [policy_probe.grid_axes(c.env, n_grid) for c in group.conditions]
         out = {"centres_outside": outside.astype(np.float32),
-               "grid_alpha_deg": np.stack([np.asarray(a) for a, _ in axes]),
-               "grid_beta_deg": np.stack([np.asarray(b) for _, b in axes]),
                **self._health(group, setups, agents, n_grid)}
+        if not task_of(group.conditions[0]).policy_grid:  # a task without docking's angles
+            return out
+        axes = [policy_probe.grid_axes(c.env, n_grid) for c in group.conditions]
+        out["grid_alpha_deg"] = np.stack([np.asarray(a) for a, _ in axes])
+        out["grid_beta_deg"] = np.stack([np.asarray(b) for _, b in axes])
         n_actions = len(group.conditions[0].q.actions)
         if not k:
             out["q_grid"] = np.zeros((0, n_grid, n_grid, n_actions), np.float32)
@@ -640,9 +646,9 @@ def assemble(per_cond: dict[int, tuple], labels, controllers,
     trajs = {c: (np.stack([o[2][c][0] for o in order]), np.stack([o[2][c][1] for o in order]))
              for c in order[0][2]}
     # Action sets may differ between compile groups: Q grids are padded to the largest with NaN.
-    n_act = max(o[3]["q_grid"].shape[-1] for o in order)
+    n_act = max((o[3]["q_grid"].shape[-1] for o in order if "q_grid" in o[3]), default=0)
     grids = [np.pad(o[3]["q_grid"], [(0, 0)] * 3 + [(0, n_act - o[3]["q_grid"].shape[-1])],
-                    constant_values=np.nan) for o in order]
+                    constant_values=np.nan) for o in order if "q_grid" in o[3]]
     probe = {name: np.stack(grids if name == "q_grid" else [o[3][name] for o in order])
              for name in order[0][3]}
     return Results(train, evals, trajs, list(labels), probe, [o[4] for o in order],

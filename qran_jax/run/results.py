@@ -81,8 +81,9 @@ def _probe_summary(probe: dict[str, np.ndarray], c: int) -> dict[str, Any]:
     measures (``_health_summary``)."""
     if not probe:
         return {}
+    agreement = probe["agreement"][c] if "agreement" in probe else np.zeros(0)
     return {"centres_outside_box_mean": _mean_or_none(probe["centres_outside"][c]),
-            "policy_agreement_mean": _mean_or_none(probe["agreement"][c]),
+            "policy_agreement_mean": _mean_or_none(agreement),
             **_health_summary(probe, c)}
 
 
@@ -223,11 +224,13 @@ def saved_net(arrays: dict[str, np.ndarray], prefix: str, like: Any, c: int, t: 
 
 def _probe_arrays(probe: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The ``policy_*`` arrays of metrics.npz; the grid axes are [G] when every condition shares
-    them (they differ only if the failure bounds are swept), else [C, G]."""
-    out = {"policy_q_grid": probe["q_grid"].astype(np.float32),
-           "policy_centres_outside": probe["centres_outside"].astype(np.float32),
-           "policy_agreement": probe["agreement"].astype(np.float32)}
-    for axis in ("alpha", "beta"):
+    them (they differ only if the failure bounds are swept), else [C, G]. A task without the
+    docking task's policy grid has no ``policy_q_grid``, ``policy_agreement`` or axes."""
+    out = {"policy_centres_outside": probe["centres_outside"].astype(np.float32)}
+    if "q_grid" in probe:
+        out["policy_q_grid"] = probe["q_grid"].astype(np.float32)
+        out["policy_agreement"] = probe["agreement"].astype(np.float32)
+    for axis in ("alpha", "beta") if "q_grid" in probe else ():
         grid = np.asarray(probe[f"grid_{axis}_deg"], np.float32)
         out[f"policy_grid_{axis}_deg"] = grid[0] if (grid == grid[:1]).all() else grid
     out.update({name: np.asarray(v) for name, v in probe.items() if name.startswith("health_")})

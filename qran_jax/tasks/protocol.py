@@ -21,14 +21,24 @@ gymnax 1.x shape:
 - ``reward_levels(params) -> (goal, failure, step, t_max)``: what the returns are made of, for
   the reachable return range of the health measures (``qlearning.return_bounds``);
 - ``trajectory_fields`` and ``trajectory_row(info, obs, action)``: one row of an evaluation
-  episode's trajectory, as the runs store it.
+  episode's trajectory, as the runs store it;
+- for the config layer: ``params_type`` (the ``[env]`` section's frozen dataclass),
+  ``resolve_env(table) -> (table, profile)`` (a raw ``[env]`` table with what the task fills in,
+  such as the docking task's simulation profile, and that profile's name or ""), ``states`` (the
+  ``QConfig.state`` forms it reads; the first is its default), ``defaults`` (("section.key",
+  value) pairs: the config defaults it needs that differ from the dataclasses', e.g. no prior)
+  and ``check_actions(actions, params)`` (raises ValueError if ``QConfig.actions`` is no valid
+  action set of it);
+- for the probes: ``health_obs(params, form, n_grid) -> [R, G, obs]`` observations spanning
+  the learner's state box, where the health measures evaluate Q, and ``policy_grid``: whether
+  the (alpha, beta) policy probe of ``run.policy_probe`` applies (docking's).
 
 ``reset_where`` and ``split_step_key`` are the auto-reset pieces every task shares.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import jax
@@ -50,6 +60,13 @@ class Task(NamedTuple):
     reward_levels: Callable[[Any], tuple[Any, Any, Any, Any]]
     trajectory_fields: tuple[str, ...]
     trajectory_row: Callable[[dict, jax.Array, jax.Array], jax.Array]
+    params_type: type
+    resolve_env: Callable[[Mapping[str, Any]], tuple[dict[str, Any], str]]
+    states: tuple[str, ...]
+    defaults: tuple[tuple[str, Any], ...]
+    check_actions: Callable[[tuple[float, ...], Any], None]
+    health_obs: Callable[[Any, str, int], jax.Array]
+    policy_grid: bool = False
 
 
 def split_step_key(key: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -65,3 +82,23 @@ def reset_where(reset: Callable[..., tuple[jax.Array, Any]], done: jax.Array, ke
     obs0, fresh = reset(key, params)
     return (jnp.where(done, obs0, obs),
             jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, state))
+
+
+def plain_env(table: Mapping[str, Any]) -> tuple[dict[str, Any], str]:
+    """``resolve_env`` of a task without profiles: the table as it is, no profile name."""
+    return dict(table), ""
+
+
+def nearest_index(value: jax.Array, actions: Any) -> jax.Array:
+    """[...] int32 index of the action of ``actions`` nearest ``value`` (ties low)."""
+    acts = jnp.asarray(actions, jnp.result_type(float))
+    return jnp.argmin(jnp.abs(jnp.asarray(value)[..., None] - acts), axis=-1).astype(jnp.int32)
+
+
+def unit_lattice(m: int, n_grid: int) -> jax.Array:
+    """[R, G, m] points of a regular lattice of the unit box [0, 1]^m, about ``n_grid``^2 of
+    them (``n_grid`` per axis in one or two dimensions, fewer per axis in more); for
+    ``health_obs`` of tasks whose box is not docking's."""
+    k = n_grid if m <= 2 else max(3, round(n_grid ** (2.0 / m)))
+    axis = jnp.linspace(0.0, 1.0, k)
+    return jnp.stack(jnp.meshgrid(*([axis] * m), indexing="ij"), axis=-1).reshape(-1, k, m)

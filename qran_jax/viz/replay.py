@@ -382,7 +382,7 @@ def saved_nets(source: Source, plan: Training, choice: Choice) -> tuple[Any, Any
     if choice.controller == "linear":
         return None, None
     c = plan.cond
-    like = jax.eval_shape(lambda key: (qlearning.init_net(c.ran, c.q, key),
+    like = jax.eval_shape(lambda key: (qlearning.init_net(c.ran, c.q, key, agent.state_dim(c)),
                                        ran.init(c.supervised_ran)), jax.random.key(0))
     nets = tuple(results.saved_net(source.arrays, prefix, shapes, choice.condition, choice.seed)
                  for prefix, shapes in zip(results.NET_PREFIXES, like, strict=True))
