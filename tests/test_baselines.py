@@ -1,4 +1,5 @@
-"""Non-growing baselines: Q-learning on a fixed uniform RBF grid and an MLP trained online."""
+"""Non-growing baselines: Q-learning on a fixed uniform RBF grid, an MLP trained online and tile
+coding; the grid and the tiles learn MountainCar (a positive control, issue 23)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax.learn import mlp_q, qlearning, ran
+from qran_jax.learn import mlp_q, qlearning, ran, tiles
 from qran_jax.run import config as C
 from qran_jax.run import engine
 
@@ -128,13 +129,67 @@ def test_baselines_run_through_the_engine():
             "env.sensing='ideal'", "env.dynamics='kinematic'",
             "ran.capacity=32", "experiment.seeds=2", "env.t_max=150", "ran.growth='fixed_grid'",
             "ran.grid_per_dim=4", "qlearning.mlp_hidden=[16]",
-            "sweep.qlearning.approximator=['ran', 'mlp']"]
+            "sweep.qlearning.approximator=['ran', 'mlp', 'tiles']"]
     res = engine.run(C.load(ROOT / "configs" / "quickstart.toml", sets), progress=False)
     np.testing.assert_array_equal(res.train.neurons[0], 32)  # the grid, all along
-    np.testing.assert_array_equal(res.train.neurons[1], 0)  # the MLP has no neurons
+    np.testing.assert_array_equal(res.train.neurons[1:], 0)  # the MLP and tiles have none
     np.testing.assert_array_equal(res.train.examples[:, :, -1], res.train.steps.sum(-1))
     assert (res.probe["centres_outside"][0] == 0).all()
-    assert np.isnan(res.probe["centres_outside"][1]).all()
+    assert np.isnan(res.probe["centres_outside"][1:]).all()
     assert np.isfinite(res.probe["health_max_abs_q"]).all()
     assert not res.probe["health_flag_no_failure_insertion"].any()
     assert not res.train.saturated.any() and not res.train.diverged.any()
+
+
+@pytest.mark.parametrize("q_form", ["joint", "per_action"])
+def test_tiles_q_learning_is_the_lms_step_on_the_td_target(q_form):
+    """qlearning.learn with tiles against a float64 NumPy loop of the same rule: Q(s, a) moves
+    by tile_lr (target - Q(s, a)), target = r + gamma max_u Q(s', u), spread over the tilings."""
+    q = qlearning.QConfig(approximator="tiles", q_form=q_form, actions=(0.0, 1.0, 2.0),
+                          state="observation", tile_tilings=4, tile_per_dim=5, tile_lr=0.3)
+    net = qlearning.init_net(ran.RANConfig(), q, KEY, m=2)
+    dim = 2 + (q_form == "joint")
+    cfg = qlearning.tile_config(q, dim)
+    w = np.zeros(np.shape(net.weights), np.float64)
+    rng = np.random.default_rng(1)
+    u = np.array([0.0, 0.5, 1.0])
+
+    def feats(s, a):
+        x = np.append(s, u[a]) if q_form == "joint" else s
+        return np.asarray(tiles.active_tiles(cfg, jnp.asarray(x, jnp.float32)))
+
+    def q_np(s, a):
+        return w[0 if q_form == "joint" else a, feats(s, a)].sum()
+
+    for _ in range(200):
+        s, s2 = rng.uniform(0, 1, 2), rng.uniform(0, 1, 2)
+        a, r, term = int(rng.integers(0, 3)), float(rng.normal()), bool(rng.random() < 0.2)
+        target = r + (0.0 if term else q.gamma * max(q_np(s2, b) for b in range(3)))
+        err = target - q_np(s, a)
+        w[0 if q_form == "joint" else a, feats(s, a)] += q.tile_lr / 4 * err
+        net, info = qlearning.learn(ran.RANConfig(), q, net, jnp.asarray(s, jnp.float32), a, r,
+                                    jnp.asarray(s2, jnp.float32), term)
+        assert float(info.td_error) == pytest.approx(err, abs=1e-4)
+    np.testing.assert_allclose(np.asarray(net.weights), w, atol=1e-4)
+    assert int(qlearning.net_stats(q, net).examples) == 200
+
+
+@pytest.mark.parametrize("sets", [
+    ["qlearning.approximator='tiles'"],
+    ["qlearning.q_form='per_action'", "ran.growth='fixed_grid'", "ran.grid_per_dim=9",
+     "ran.capacity=81", "ran.eta0=0.05"],
+], ids=["tiles", "fixed-grid"])
+def test_tiles_and_the_fixed_grid_learn_mountain_car(sets):
+    """The positive control of configs/controls: Sutton & Barto's Fig. 10.2 reaches about
+    110-150 steps by episode 500 with 8 tilings; 150 episodes already reach the goal greedily."""
+    pytest.importorskip("gymnax")
+    raw = {"experiment": {"seeds": 3, "train_episodes": 150, "eval_poses": 8,
+                          "trajectory_seeds": 0, "chunk_steps": 10000},
+           "env": {"task": "gymnax:MountainCar-v0"}, "qlearning": {"epsilon0": 0.1}}
+    res = engine.run(C.from_dict(C.apply_overrides(raw, sets)), progress=False)
+    success = np.asarray(res.eval["qran"].success[0])
+    steps = np.asarray(res.eval["qran"].steps[0])
+    assert success.mean() >= 0.75, success.mean()
+    assert steps[success].mean() < 170
+    # learning, not luck: the last training episodes are far shorter than the first (200)
+    assert np.asarray(res.train.steps[0])[:, -20:].mean() < 180

@@ -1,1 +1,1 @@
-"""Learners: the function approximators (RAN, MLP) and the Q-learning rule (Section III)."""
+"""Learners: the function approximators (RAN, MLP, tile coding) and the Q-learning rule (Section III)."""

@@ -9,10 +9,10 @@ engine vmaps them over seeds.
 Variants beyond the paper (``QConfig``; each default is the paper's reading, docs/paper-notes.md):
 one network per action (``q_form``), P in the state (``state``), scaled rewards
 (``reward_scale``), and the non-growing baselines: a fixed RBF grid (``ran.growth``) and an MLP
-trained online with optax (``approximator``). The Q-network ("net") is then a ``ran.RANState``
-(joint), a ``ran.RANState`` whose leaves have a leading [A] axis (one RAN per action), or an
-``mlp_q.MLPState``; ``init_net``, ``q_values``, ``learn``, ``advance`` and ``net_stats`` take
-any of them.
+trained online with optax and tile coding (``approximator``). The Q-network ("net") is then a ``ran.RANState``
+(joint), a ``ran.RANState`` whose leaves have a leading [A] axis (one RAN per action), an
+``mlp_q.MLPState`` or a ``tiles.TileState`` (Sutton's tile coding, linear in its binary
+features); ``init_net``, ``q_values``, ``learn``, ``advance`` and ``net_stats`` take any of them.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax.base.validate import check_choice, check_int, check_range
-from qran_jax.learn import mlp_q, ran
+from qran_jax.learn import mlp_q, ran, tiles
 
 PRIORS = ("linear", "ran", "none")
 EPSILON_DECAYS = ("constant", "literal", "exponential")
@@ -33,7 +33,7 @@ TIMEOUTS = ("bootstrap", "terminal")
 Q_FORMS = ("joint", "per_action")
 # the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
 STATES = ("alpha_beta", "alpha_beta_p", "observation")
-APPROXIMATORS = ("ran", "mlp")
+APPROXIMATORS = ("ran", "mlp", "tiles")
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
 RANGE_TOL = 0.01
@@ -66,10 +66,19 @@ class QConfig:
         rewards or returns; 1.0 is the paper.
       approximator: "ran" (the paper's Q-RAN; ``ran.growth = "fixed_grid"`` gives the fixed-grid
         baseline) or "mlp" (the baseline MLP of ``mlp_q``, trained by one optimizer step per
-        transition on the TD error, with the target from the same net).
+        transition on the TD error, with the target from the same net) or "tiles" (tile
+        coding, ``tiles``: a linear Q over ``tile_tilings`` offset grids of ``tile_per_dim``
+        tiles per state dimension, one LMS step of ``tile_lr`` per transition; per action,
+        a weight vector of each action's; joint, the action feature u tiled as one more
+        dimension).
       mlp_hidden: hidden layer sizes of the MLP (static).
       mlp_lr: the MLP optimizer's step size.
       mlp_optimizer: "adam" or "sgd" (optax).
+      tile_tilings: the tilings of the tile coder (static; 8 in Sutton & Barto's Fig. 10.2).
+      tile_per_dim: tiles per state dimension across the unit box (static).
+      tile_hash: 0 for dense features, else the size of the hashed table (static).
+      tile_lr: the tile coder's total step size alpha, shared by its tilings (0.5: 0.5 / 8 per
+        tiling, Fig. 10.2's best).
     """
 
     actions: tuple[float, ...] = (-8.0, 8.0)
@@ -87,6 +96,10 @@ class QConfig:
     mlp_hidden: tuple[int, ...] = (64, 64)
     mlp_lr: float = 1e-3
     mlp_optimizer: str = "adam"
+    tile_tilings: int = 8
+    tile_per_dim: int = 8
+    tile_hash: int = 0
+    tile_lr: float = 0.5
 
     def __post_init__(self) -> None:
         own = "QConfig"
@@ -111,13 +124,18 @@ class QConfig:
         check_range(own, "mlp_lr", self.mlp_lr, 0.0, 10.0, lo_open=True)
         for size in self.mlp_hidden:
             check_int(own, "mlp_hidden", size, 1, 4096)
+        check_int(own, "tile_tilings", self.tile_tilings, 1, 1024)
+        check_int(own, "tile_per_dim", self.tile_per_dim, 1, 1024)
+        check_int(own, "tile_hash", self.tile_hash, 0, 2**26)
+        check_range(own, "tile_lr", self.tile_lr, 0.0, 2.0, lo_open=True)
 
 
 jax.tree_util.register_dataclass(
     QConfig,
-    data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr"],
+    data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr"],
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
-                 "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer"],
+                 "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
+                 "tile_tilings", "tile_per_dim", "tile_hash"],
 )
 
 
@@ -138,7 +156,7 @@ class NetStats(NamedTuple):
     saturated: jax.Array
 
 
-QNet = ran.RANState | mlp_q.MLPState
+QNet = ran.RANState | mlp_q.MLPState | tiles.TileState
 
 
 def exploration_rate(config: QConfig, n: jax.Array) -> jax.Array:
@@ -226,6 +244,12 @@ def _init_ran(ran_config: ran.RANConfig, config: QConfig, m: int | None) -> ran.
     return ran.init(ran_config)
 
 
+def tile_config(config: QConfig, dim: int) -> tiles.TileConfig:
+    """The tile coder of ``config`` over inputs of ``dim`` components."""
+    return tiles.TileConfig(dim=dim, n_tilings=config.tile_tilings,
+                            tiles_per_dim=config.tile_per_dim, hash_size=config.tile_hash)
+
+
 def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array,
              m: int | None = None) -> QNet:
     """A fresh Q-network: all Q(s, u) = 0 (Section III; the empty RAN has K = 0 neurons).
@@ -237,10 +261,12 @@ def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array,
       m: the learner's state dimension (``state_dim``; needed for ``state = "observation"``).
     """
     n_actions = len(config.actions)
+    out = 1 if config.q_form == "joint" else n_actions
     if config.approximator == "mlp":
-        out = 1 if config.q_form == "joint" else n_actions
         return mlp_q.init(key, input_dim(config, m), config.mlp_hidden, out,
                           config.mlp_optimizer)
+    if config.approximator == "tiles":
+        return tiles.init(tile_config(config, input_dim(config, m)), out)
     net = _init_ran(ran_config, config, m)
     if config.q_form == "joint":
         return net
@@ -255,6 +281,11 @@ def _joint_inputs(config: QConfig, s: jax.Array, dtype) -> jax.Array:
 
 def q_values(ran_config: ran.RANConfig, net: QNet, config: QConfig, s: jax.Array) -> jax.Array:
     """Q(s, u) for every u in A (eq. 2). s: normalized state [m]; returns [A]."""
+    if config.approximator == "tiles":
+        if config.q_form == "per_action":
+            return tiles.apply(tile_config(config, s.shape[-1]), net, s)
+        xs = _joint_inputs(config, s, jnp.float32)
+        return jax.vmap(lambda x: tiles.apply(tile_config(config, x.shape[-1]), net, x)[0])(xs)
     if config.approximator == "mlp":
         if config.q_form == "per_action":
             return mlp_q.apply(net.params, s)
@@ -289,13 +320,17 @@ def td_target(
 
 def _fit_sample(ran_config: ran.RANConfig, config: QConfig, net: QNet, s: jax.Array,
                 action: jax.Array, target: jax.Array) -> tuple[QNet, LearnInfo]:
-    """The network's step toward Q^t(s, a) (eqs. 6-10 for a RAN; one optax step for an MLP)."""
-    if config.approximator == "mlp":
-        if config.q_form == "per_action":
-            net, err = mlp_q.update(net, s, target, action, config.mlp_optimizer, config.mlp_lr)
+    """The network's step toward Q^t(s, a) (eqs. 6-10 for a RAN; one optax step for an MLP;
+    one LMS step of the tiles)."""
+    if config.approximator in ("mlp", "tiles"):
+        joint = config.q_form == "joint"
+        x = _joint_inputs(config, s, jnp.float32)[action] if joint else s
+        head = 0 if joint else action
+        if config.approximator == "mlp":
+            net, err = mlp_q.update(net, x, target, head, config.mlp_optimizer, config.mlp_lr)
         else:
-            x = _joint_inputs(config, s, jnp.float32)[action]
-            net, err = mlp_q.update(net, x, target, 0, config.mlp_optimizer, config.mlp_lr)
+            net, err = tiles.update(tile_config(config, x.shape[-1]), net, x, target, head,
+                                    config.tile_lr)
         no = jnp.zeros((), bool)
         return net, LearnInfo(td_error=err, target=target, inserted=no, refused=no)
     if config.q_form == "per_action":  # only action a's network sees the sample
@@ -342,7 +377,7 @@ def learn(
 
 def advance(ran_config: ran.RANConfig, config: QConfig, net: QNet) -> QNet:
     """Ticks the RAN decay schedules of eq. (11) once (``decay_unit="external"``); every net."""
-    if config.approximator == "mlp":
+    if config.approximator != "ran":
         return net
     if config.q_form == "per_action":
         return jax.vmap(lambda n: ran.advance(ran_config, n))(net)
@@ -352,9 +387,9 @@ def advance(ran_config: ran.RANConfig, config: QConfig, net: QNet) -> QNet:
 def net_stats(config: QConfig, net: QNet) -> NetStats:
     """Neurons, training examples (updates) and saturation, summed over the per-action nets.
 
-    The MLP has no neurons to count and never saturates: it reports 0 and False.
+    The MLP and the tiles have no neurons to count and never saturate: they report 0 and False.
     """
-    if config.approximator == "mlp":
+    if config.approximator != "ran":
         return NetStats(jnp.zeros((), jnp.int32), net.n_updates, jnp.zeros((), bool))
     if config.q_form == "joint":
         return NetStats(net.count, net.n_updates, net.saturated)
