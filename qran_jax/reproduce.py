@@ -19,6 +19,12 @@ config plus a ``[study]`` table of parts; docs/studies.md) run only when ``--onl
 and the reference of its departures in config.json's ``reproduce`` entry. The report then has a
 section per study found under ``DIR/runs`` and "What it takes" (``studies.analyze_what_it_takes``).
 
+The positive controls (``controls.CONTROLS``: ``configs/controls/<id>.toml``, study files on
+gymnax tasks; docs/controls.md) run likewise when ``--only`` names them (``--only controls``:
+all), each part into ``DIR/runs/<control>-<part>``, without the docking options (``--profile``,
+``--dynamics``); the report's "Does the learner learn?" analyses them
+(``controls.analyze_control``).
+
 JAX's persistent compilation cache is on by default (``jax_compilation_cache_dir``, in
 ``$QRAN_COMPILE_CACHE`` or ``$XDG_CACHE_HOME/qran_jax/jax-cache``, else
 ``~/.cache/qran_jax/jax-cache``), so a second reproduction (or ``qran run`` after it, in the same
@@ -43,6 +49,7 @@ from qran_jax.run import compile_cache
 from qran_jax.run import results as results_mod
 from qran_jax.study import claim_analyses, report, verdicts
 from qran_jax.study import claims as claims_mod
+from qran_jax.study import controls as controls_mod
 from qran_jax.study import provenance as provenance_mod
 from qran_jax.study import studies as studies_mod
 
@@ -51,6 +58,7 @@ if TYPE_CHECKING:
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
+CONTROL_DIR = Path(__file__).resolve().parents[1] / "configs" / "controls"
 STUDIES_ALIAS = "studies"  # --only studies: every study of studies.STUDY_IDS
 PART_NAME = re.compile(r"^[a-z0-9][a-z0-9-]*$")
 PART_KEYS = ("name", "about", "set", "sweep")
@@ -66,13 +74,16 @@ class ReproduceError(ValueError):
 def _selection(only: str | None) -> list[str]:
     """The names ``--only`` lists, each checked against the claims and the studies."""
     names = [n.strip() for n in only.split(",")]
-    allowed = (*claims_mod.CLAIM_IDS, *studies_mod.STUDY_IDS, STUDIES_ALIAS)
+    allowed = (*claims_mod.CLAIM_IDS, *studies_mod.STUDY_IDS, STUDIES_ALIAS,
+               *controls_mod.CONTROL_IDS, controls_mod.CONTROLS_ALIAS)
     bad = [n for n in names if n not in allowed]
     if bad:
         shown = ", ".join(map(repr, bad))
         raise ReproduceError(f"--only {only!r}: unknown claim {shown}; allowed: "
                              f"{', '.join(claims_mod.CLAIM_IDS)}; studies: "
-                             f"{', '.join(studies_mod.STUDY_IDS)} or {STUDIES_ALIAS} (all of them)")
+                             f"{', '.join(studies_mod.STUDY_IDS)} or {STUDIES_ALIAS} (all of "
+                             f"them); controls: {', '.join(controls_mod.CONTROL_IDS)} or "
+                             f"{controls_mod.CONTROLS_ALIAS} (all of them)")
     return names
 
 
@@ -99,6 +110,20 @@ def parse_studies(only: str | None) -> list[str]:
         return []
     names = _selection(only)
     return [s for s in studies_mod.STUDY_IDS if s in names or STUDIES_ALIAS in names]
+
+
+def parse_controls(only: str | None) -> list[str]:
+    """The positive controls ``--only`` selects (none by default; ``controls`` is all of them),
+    in ``controls.CONTROL_IDS`` order.
+
+    Raises:
+      ReproduceError: an unknown or empty name.
+    """
+    if only is None:
+        return []
+    names = _selection(only)
+    return [c for c in controls_mod.CONTROL_IDS
+            if c in names or controls_mod.CONTROLS_ALIAS in names]
 
 
 def check_profile(profile: str | None) -> None:
@@ -138,14 +163,17 @@ class Experiment:
         exp, env = self.config.experiment, self.config.env
         n_cond = len(cfg_mod.conditions(self.config))
         per_agent = exp.train_episodes + EVAL_COST * exp.eval_poses * len(exp.controllers)
-        return (n_cond * exp.seeds * per_agent * env.start_distance_m
-                * (MJX_COST if env.dynamics == "mjx" else 1.0))
+        # docking: episodes grow with the start distance; another task: with its time limit
+        length = getattr(env, "start_distance_m", env.t_max / 500)
+        return (n_cond * exp.seeds * per_agent * length
+                * (MJX_COST if getattr(env, "dynamics", "") == "mjx" else 1.0))
 
 
-def command_overrides(dynamics: str, profile: str | None, seeds: int | None,
+def command_overrides(dynamics: str | None, profile: str | None, seeds: int | None,
                       root_seed: int | None, extra: Sequence[str]) -> list[str]:
-    """The ``--set`` overrides that the command's options put on every config it runs."""
-    overrides = [f"env.dynamics={dynamics}"]
+    """The ``--set`` overrides that the command's options put on every config it runs (no
+    dynamics where it is None: a positive control's task has none)."""
+    overrides = [f"env.dynamics={dynamics}"] if dynamics is not None else []
     if profile is not None:
         overrides.append(f"env.profile={profile}")
     if seeds is not None:
@@ -263,29 +291,50 @@ def plan_studies(studies: Sequence[str], dynamics: str, profile: str | None, see
     Raises:
       ConfigError: a study file, a part or an override is invalid.
     """
-    from qran_jax.run import config as cfg_mod
-
     both = dynamics == "both"
     out = []
     for study in studies:
-        base, table = read_study(study_file(study, config_dir))
         for dyn in dynamics_list(dynamics):
-            overrides = command_overrides(dyn, profile, seeds, root_seed, extra)
-            ref_raw = {k: v for k, v in base.items() if k != "sweep"}
-            reference = reference_of(cfg_mod.from_dict(
-                cfg_mod.apply_overrides(ref_raw, overrides)).to_dict())
-            for i, part in enumerate(table["parts"]):
-                raw = part_raw(base, study, part)
-                try:
-                    cfg = cfg_mod.from_dict(cfg_mod.apply_overrides(raw, overrides))
-                except cfg_mod.ConfigError as err:
-                    raise cfg_mod.ConfigError(f"{study}.toml part {part['name']!r}: {err}") \
-                        from None
-                name = run_name(f"{study}-{part['name']}", dyn, both)
-                out.append(Experiment(study, dyn, name, cfg, overrides, study={
-                    "study": study, "part": part["name"], "part_index": i,
-                    "about": part.get("about", ""), "title": table.get("title", study),
-                    "reference": reference}))
+            out += plan_parts(study, study_file(study, config_dir),
+                              command_overrides(dyn, profile, seeds, root_seed, extra),
+                              dyn, lambda part, s=study, d=dyn: run_name(f"{s}-{part}", d, both))
+    return out
+
+
+def plan_controls(controls: Sequence[str], seeds: int | None, root_seed: int | None,
+                  extra: Sequence[str] = ()) -> list[Experiment]:
+    """Every part of every positive control (``configs/controls/<id>.toml``), as
+    ``plan_studies`` but with the seed options alone (a gymnax task has no profile or dynamics).
+
+    Raises:
+      ConfigError: a control file, a part or an override is invalid.
+    """
+    overrides = command_overrides(None, None, seeds, root_seed, extra)
+    return [e for c in controls for e in plan_parts(
+        c, CONTROL_DIR / f"{c}.toml", overrides, "", lambda part, c=c: f"{c}-{part}")]
+
+
+def plan_parts(study: str, path: Path, overrides: list[str], dyn: str,
+               name_of) -> list[Experiment]:
+    """The parts of one study file under ``overrides``, each an ``Experiment`` named
+    ``name_of(part)``, with the study, part and reference in its ``study`` entry."""
+    from qran_jax.run import config as cfg_mod
+
+    base, table = read_study(path)
+    ref_raw = {k: v for k, v in base.items() if k != "sweep"}
+    reference = reference_of(cfg_mod.from_dict(cfg_mod.apply_overrides(ref_raw, overrides))
+                             .to_dict())
+    out = []
+    for i, part in enumerate(table["parts"]):
+        raw = part_raw(base, study, part)
+        try:
+            cfg = cfg_mod.from_dict(cfg_mod.apply_overrides(raw, overrides))
+        except cfg_mod.ConfigError as err:
+            raise cfg_mod.ConfigError(f"{study}.toml part {part['name']!r}: {err}") from None
+        out.append(Experiment(study, dyn or "-", name_of(part["name"]), cfg, overrides, study={
+            "study": study, "part": part["name"], "part_index": i,
+            "about": part.get("about", ""), "title": table.get("title", study),
+            "reference": reference}))
     return out
 
 
@@ -552,9 +601,10 @@ def _run_meta(run: results_mod.RunData, claim: str, dyn: str) -> dict[str, Any]:
     }
 
 
-def study_runs(runs_dir: Path) -> dict[tuple[str, str], list[results_mod.RunData]]:
-    """The study runs under ``runs_dir`` (config.json's ``reproduce.study``), by (study,
-    dynamics), each list in part order."""
+def study_runs(runs_dir: Path, ids: Sequence[str] = studies_mod.STUDY_IDS
+               ) -> dict[tuple[str, str], list[results_mod.RunData]]:
+    """The runs under ``runs_dir`` of the studies (or controls) ``ids`` (config.json's
+    ``reproduce.study``), by (study, dynamics), each list in part order."""
     found: dict[tuple[str, str], list[tuple[int, results_mod.RunData]]] = {}
     if not runs_dir.is_dir():
         return {}
@@ -562,7 +612,7 @@ def study_runs(runs_dir: Path) -> dict[tuple[str, str], list[results_mod.RunData
         if not (path / "metrics.npz").is_file() or not (path / "config.json").is_file():
             continue
         meta = json.loads((path / "config.json").read_text()).get("reproduce") or {}
-        if meta.get("study") not in studies_mod.STUDY_IDS:
+        if meta.get("study") not in ids:
             continue
         run = results_mod.load_run(path)
         key = (meta["study"], meta.get("dynamics", "kinematic"))
@@ -582,6 +632,34 @@ def study_figure(res: studies_mod.StudyResult, fig_dir: Path) -> str:
                              f"{res.poses} poses per cell, 95% intervals)")
     path = plots.save(fig, fig_dir / f"study-{res.spec.id}{suffix}.png")
     return f"{fig_dir.name}/{path.name}"
+
+
+def control_figures(res: controls_mod.ControlResult, fig_dir: Path) -> list[str]:
+    """A control's figures: learning curves of Table I, the chosen cell and the baselines, and
+    every cell's greedy success; their paths as REPORT.md links them."""
+    from qran_jax.viz import plots
+
+    if not res.cells:
+        return []
+    shown = [c for c in res.cells if not c.cell.departures or c is res.chosen or not c.is_qran]
+    fig = plots.learning_figure([(c.cell.name, c.curves) for c in shown],
+                                title=f"{res.spec.title}: training episodes")
+    curves = plots.save(fig, fig_dir / f"control-{res.spec.id}-learning.png")
+    spec, success = res.spec, res.spec.bar == "success"
+    points = [(c.cell.rate["rate"], *c.cell.rate["ci"]) if success else
+              (c.greedy_steps["mean"], *c.greedy_steps["ci"]) for c in res.cells]
+    panel = {"title": spec.title, "x": [c.cell.name for c in res.cells],
+             "rate": [p[0] for p in points], "lo": [p[1] for p in points],
+             "hi": [p[2] for p in points],
+             "default": next((i for i, c in enumerate(res.cells) if not c.cell.departures), None),
+             "numeric": False}
+    what = "success" if success else "episode length"
+    fig = plots.study_figure(
+        [panel], None, f"{spec.title}: greedy {what} ({res.seeds} seeds x {res.poses} start "
+        "states per cell, 95% intervals)", level=spec.level,
+        ylabel="success rate" if success else "episode length (steps)", level_label="the bar")
+    greedy = plots.save(fig, fig_dir / f"control-{res.spec.id}-greedy.png")
+    return [f"{fig_dir.name}/{curves.name}", f"{fig_dir.name}/{greedy.name}"]
 
 
 def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance: dict[str, Any],
@@ -623,12 +701,21 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
         if of_dyn:
             takes.append(studies_mod.analyze_what_it_takes(of_dyn, dyn if both else ""))
         studies += of_dyn
-    text = report.render(results, provenance, metas, command, studies, takes)
+    controls = []
+    for cid, runs_of in sorted(study_runs(runs_dir, controls_mod.CONTROL_IDS).items(),
+                               key=lambda kv: controls_mod.CONTROL_IDS.index(kv[0][0])):
+        res = controls_mod.analyze_control(cid[0], runs_of)
+        res.figures = control_figures(res, fig_dir)
+        n_fig += len(res.figures)
+        metas += [_run_meta(r, cid[0], "-") for r in runs_of]
+        controls.append(res)
+    text = report.render(results, provenance, metas, command, studies, takes, controls)
     _write_atomic(out / "REPORT.md", text)
     _write_atomic(out / "report.json", json.dumps(
         {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
          "studies": [s.to_dict() for s in studies],
          "what_it_takes": [t.to_dict() for t in takes],
+         "controls": [c.to_dict() for c in controls],
          "rule": verdicts.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
     return out / "REPORT.md", n_fig
 
@@ -666,6 +753,7 @@ def main(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     claims = parse_claims(args.only)
     studies = parse_studies(args.only)
+    controls = parse_controls(args.only)
     check_profile(args.profile)
     if args.seeds is not None and args.seeds < 1:
         raise ReproduceError(f"--seeds {args.seeds}: must be at least 1")
@@ -675,6 +763,7 @@ def main(args: argparse.Namespace) -> int:
                        args.set or [], config_dir)
     experiments += plan_studies(studies, args.dynamics, args.profile, args.seeds,
                                 args.root_seed, args.set or [], config_dir)
+    experiments += plan_controls(controls, args.seeds, args.root_seed, args.set or [])
     if args.report_only:
         if not (out / "runs").is_dir():
             raise ReproduceError(f"--report-only: {out / 'runs'} not found")
@@ -697,9 +786,10 @@ def main(args: argparse.Namespace) -> int:
         "versions": provenance_mod.package_versions(), "device": provenance_mod.device_info(),
         "wall_s": time.perf_counter() - start, "compile_cache": str(cache) if cache else None,
         "profile": args.profile or "paper (configs/paper)", "dynamics": args.dynamics,
-        "claims": claims, "studies": studies,
+        "claims": claims, "studies": studies, "controls": controls,
     }
-    path, n_fig = write_report(out, [*claims, *studies], args.dynamics, provenance, command_line(args))
+    path, n_fig = write_report(out, [*claims, *studies, *controls], args.dynamics, provenance,
+                               command_line(args))
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
           f"({_fmt_s(time.perf_counter() - start)})")
     if diverged:

@@ -1,8 +1,9 @@
 """REPORT.md: the Markdown of a reproduction of Section V, from the claims' and studies' results.
 
 The verdict table, the rule and the statistics, one section per claim (its table, verdict, notes,
-figures and episode strips), the studies and "What it takes", where the results differ from the
-paper, and the provenance. Pure text: the analyses are ``claim_analyses.analyze``,
+figures and episode strips), the positive controls ("Does the learner learn?"), the studies and
+"What it takes", where the results differ from the paper, and the provenance. Pure text: the
+analyses are ``claim_analyses.analyze``, ``controls.analyze_control``,
 ``studies.analyze_study`` and ``studies.analyze_what_it_takes``; ``qran reproduce`` writes the
 file.
 """
@@ -14,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from qran_jax.run import cpu_target
+from qran_jax.study import controls as controls_mod
 from qran_jax.study.claims import CLAIMS, NAMES, ClaimResult
 from qran_jax.study.fmt import fmt, fmt_ci
 from qran_jax.study.provenance import seed_list
@@ -97,6 +99,15 @@ def render_strips(res: ClaimResult) -> list[str]:
 # Studies beyond Section V and "What it takes".
 
 
+def _health_cell(h: Mapping[str, float]) -> str:
+    """Share of seeds with any health flag, and the flags behind it ("-" if none measured)."""
+    if not h:
+        return "-"
+    flags = ", ".join(f"{HEALTH_FLAG_WORDS[k]} {fmt(v, '.2f')}" for k, v in h.items()
+                      if k != "any" and v > 0)
+    return f"{fmt(h['any'], '.2f')}" + (f" ({flags})" if flags else "")
+
+
 def study_table(res: StudyResult) -> str:
     """One row per cell: departures, greedy Q-RAN's success and steps, neurons, health."""
     lines = ["| cell | departures from the faithful default | Q-RAN success [95% CI] | steps "
@@ -110,10 +121,7 @@ def study_table(res: StudyResult) -> str:
             f"{fmt(s['mean'], '.1f')} {fmt_ci(s['ci'], '.1f')}" if s["n"] else "-", "-",
             "-"))
     for c in res.cells:
-        h = c.health
-        flags = ", ".join(f"{HEALTH_FLAG_WORDS[k]} {fmt(v, '.2f')}" for k, v in h.items()
-                          if k != "any" and v > 0)
-        health = f"{fmt(h['any'], '.2f')}" + (f" ({flags})" if flags else "") if h else "-"
+        health = _health_cell(c.health)
         neurons = (f"{fmt(c.neurons.get('mean'), '.1f')} {fmt_ci(c.neurons['ci'], '.1f')}"
                    if c.neurons else "-")
         lines.append(_row(
@@ -183,6 +191,48 @@ def render_studies(studies: Sequence[StudyResult], takes: Sequence[TakesResult])
     return out
 
 
+def control_table(res: controls_mod.ControlResult) -> str:
+    """One row per cell of a control: greedy success and episode length, the last training
+    episodes, neurons, saturation and health."""
+    fm = controls_mod.fmt_mean
+    lines = ["| cell | departures from Table I | greedy success (95%) | greedy episode length "
+             "(95%) | last 25 training episodes (95%) | neurons | saturated | health flags | "
+             "bar |", "|---|---|---|---|---|---|---|---|---|"]
+    for c in res.cells:
+        x = c.cell
+        lines.append(_row(
+            x.name, departures_text(x.departures), controls_mod.fmt_rate(c), fm(c.greedy_steps),
+            fm(c.last_steps), fm(x.neurons) if x.neurons else "-",
+            fmt(x.saturated, ".2f"), _health_cell(x.health) +
+            (f"; diverged {c.diverged:.2f}" if c.diverged > 0 else ""),
+            "**passes**" if controls_mod.passes(res.spec, c) else "-"))
+    return "\n".join(lines)
+
+
+def render_controls(controls: Sequence[controls_mod.ControlResult]) -> list[str]:
+    """The markdown of "Does the learner learn?" (lines): one subsection per control."""
+    out = ["## Does the learner learn? Positive controls", "",
+           "Before the docking failure can mean that the method fails, the learner must learn "
+           "*something*: textbook tasks that nobody here wrote, from gymnax "
+           "(`configs/controls/`, docs/controls.md). Each cell trains Q-learning "
+           "epsilon-greedily (0.1) on its own Q with no prior, gamma 0.99; Table I's Q-RAN is "
+           "the faithful cell, every departure is counted from it, and the baselines (fixed RBF "
+           "grid, tile coding, MLP) share the behaviour policy and the budget. Greedy measures "
+           "are over seeds x shared start states (two-way bootstrap intervals; rates with the "
+           "Clopper-Pearson union); the episode length counts every episode.", ""]
+    for i, res in enumerate(controls, 1):
+        s = res.spec
+        out += [f"### C{i}. {s.title} ({s.id})", "",
+                f"Runs {', '.join(f'`runs/{r}`' for r in res.runs)} (`configs/controls/{s.id}"
+                f".toml`): {res.seeds} seeds x {res.poses} shared start states per cell, "
+                f"{len(res.cells)} cells. The bar: {controls_mod.bar_text(s)}. Anchor: "
+                f"{s.anchor}", "", control_table(res), ""]
+        out += [f"- {line}" for line in res.lines] + [""]
+        for fig in res.figures:
+            out += [f"![{Path(fig).stem}]({fig})", ""]
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # The whole report.
 
@@ -190,7 +240,8 @@ def render_studies(studies: Sequence[StudyResult], takes: Sequence[TakesResult])
 def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
            runs_meta: Sequence[Mapping[str, Any]], command: str = "",
            studies: Sequence[StudyResult] | None = None,
-           takes: Sequence[TakesResult] = ()) -> str:
+           takes: Sequence[TakesResult] = (),
+           controls: Sequence[controls_mod.ControlResult] = ()) -> str:
     """REPORT.md: the verdict table, the rule, one section per claim, the differences from the
     paper and the provenance.
 
@@ -203,6 +254,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         ``seeds``, ``root_seed``, ``eval_poses``, ``wall_s``, ``device_kind``.
       studies, takes: the studies run (``analyze_study``) and "What it takes"
         (``analyze_what_it_takes``), after the claims; None leaves the studies' section out.
+      controls: the positive controls run (``controls.analyze_control``), before the studies;
+        none leaves their section out.
     """
     seeds = sorted({m["seeds"] for m in runs_meta}) if runs_meta else []
     out = ["# Section V of the Q-RAN paper, reproduced over seeds", ""]
@@ -236,6 +289,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         for fig in res.figures:
             out += [f"![{Path(fig).stem}]({fig})", ""]
         out += render_strips(res)
+    if controls:
+        out += render_controls(controls)
     if studies is not None:
         out += render_studies(studies, takes)
     diffs = differences(results)

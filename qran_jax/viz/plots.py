@@ -548,15 +548,18 @@ def sweep_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, Any
 
 
 def study_figure(panels: Sequence[Mapping[str, Any]], linear: Mapping[str, Any] | None = None,
-                 title: str = "Study", level: float = 0.95) -> Figure:
-    """Greedy Q-RAN's success rate against each factor of a study, with 95% intervals.
+                 title: str = "Study", level: float = 0.95, ylabel: str = "success rate",
+                 level_label: str = "what it takes") -> Figure:
+    """Greedy Q-RAN's success rate (or another measure, ``ylabel``) against each factor of a
+    study, with 95% intervals.
 
     Args:
       panels: ``studies.factor_panels``: per panel ``title``, ``x`` (numbers, or cell names if
         not ``numeric``), ``rate``, ``lo``, ``hi`` and ``default`` (the faithful point's index,
         drawn hollow, or None).
       linear: the linear controller's ``rate`` and ``ci`` (a band on every panel), or None.
-      level: the success level of "What it takes" (a dotted line).
+      level: the success level of "What it takes" (a dotted line, ``level_label``); the y axis
+        is [0, 1] where the level is at most 1, else from 0 to the largest interval.
     """
     panels = list(panels)
     n = max(len(panels), 1)
@@ -583,7 +586,7 @@ def study_figure(panels: Sequence[Mapping[str, Any]], linear: Mapping[str, Any] 
             lc, ls = CONTROLLER_STYLE["linear"]
             ax.axhspan(linear["ci"][0], linear["ci"][1], color=lc, alpha=0.15)
             ax.axhline(linear["rate"], color=lc, linestyle=ls, label=CONTROLLER_NAME["linear"])
-        ax.axhline(level, color="grey", linestyle=":", label=f"{level:.2f} (what it takes)")
+        ax.axhline(level, color="grey", linestyle=":", label=f"{level:g} ({level_label})")
         if p.get("numeric"):
             xs = x[np.isfinite(x)]
             if xs.size and xs.min() > 0 and xs.max() / xs.min() >= 20:
@@ -592,8 +595,9 @@ def study_figure(panels: Sequence[Mapping[str, Any]], linear: Mapping[str, Any] 
         else:
             ax.set_xticks(x, [str(v) for v in p["x"]], rotation=35, ha="right")
             ax.set_title(str(p["title"]), fontsize="medium")
-        ax.set_ylim(-0.02, 1.02)
-        ax.set_ylabel("success rate")
+        top = 1.0 if level <= 1.0 else max(level, float(np.nanmax(hi, initial=level)))
+        ax.set_ylim(-0.02 * top, 1.02 * top)
+        ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
