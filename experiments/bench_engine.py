@@ -30,6 +30,11 @@ agent as the engine runs. ``--untuned`` adds every engine row again with
 sequential baseline's of the same dynamics (camera rows compare with the ideal-sensing
 baseline) and over the vectorized learner's at the same batch (kinematic ideal rows).
 
+A configuration ``gymnax:NAME`` (``--configs``; CartPole-v1 by default) runs the positive
+control's faithful cell instead (``configs/controls/<name>.toml``'s base: Table I's Q-RAN on
+the gymnax task, no prior), with ``train_episodes`` sized for episodes of 8 steps; it has no
+NumPy baseline.
+
 Usage:
   python experiments/bench_engine.py --quick
   python experiments/bench_engine.py --batches 1,16,256,4096 --mjx-batches 1,16,256
@@ -53,17 +58,25 @@ from benchutil import REPO, device_info, fmt_bytes, rss_bytes  # noqa: E402
 
 DEFAULT_OUT = REPO / "experiments" / "results" / "bench_engine.json"
 CONFIG = REPO / "configs" / "quickstart.toml"
+# gymnax rows: the positive control whose base config they run (its [study] is ignored)
+GYMNAX_CONFIGS = {"CartPole-v1": REPO / "configs" / "controls" / "cartpole.toml",
+                  "MountainCar-v0": REPO / "configs" / "controls" / "mountaincar.toml"}
+MIN_EPISODE = {"gymnax": 8}  # fewest steps an episode takes (docking: 50, module docstring)
 
 
 def build_agents(dynamics: str, sensing: str, batch: int, n_ep: int, overrides: list[str]):
-    """(setups, agents) for ``batch`` agents of the quickstart config, on device."""
+    """(setups, agents) for ``batch`` agents of the quickstart config (or, for dynamics
+    "gymnax", of the control of task ``sensing``), on device."""
     import jax
 
     from qran_jax.run import config, engine
 
-    sets = [f"env.dynamics={dynamics}", f"env.sensing={sensing}", f"experiment.seeds={batch}",
-            f"experiment.train_episodes={n_ep}", *overrides]
-    program = engine.build(config.load(CONFIG, sets))
+    sets = [f"experiment.seeds={batch}", f"experiment.train_episodes={n_ep}", *overrides]
+    if dynamics == "gymnax":
+        program = engine.build(config.load(GYMNAX_CONFIGS[sensing], sets))
+    else:
+        program = engine.build(config.load(
+            CONFIG, [f"env.dynamics={dynamics}", f"env.sensing={sensing}", *sets]))
     (group,) = program.groups
     setups = program.setups(group)
     return setups, jax.block_until_ready(program.init(group, setups))
@@ -80,7 +93,7 @@ def child(dynamics: str, sensing: str, batch: int, chunk_steps: int, chunks: int
     stats = dev.memory_stats() if hasattr(dev, "memory_stats") else None
     use_dev = bool(stats) and "peak_bytes_in_use" in stats
     rss0 = rss_bytes()
-    n_ep = (chunks + 1) * chunk_steps // 50 + 2
+    n_ep = (chunks + 1) * chunk_steps // MIN_EPISODE.get(dynamics, 50) + 2
     t0 = time.perf_counter()
     setups, agents = build_agents(dynamics, sensing, batch, n_ep, overrides)
     init_s = time.perf_counter() - t0
@@ -216,8 +229,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--vectorized-batches", default=None,
                    help="batches of the vectorized NumPy learner (default: the kinematic ideal "
                    "engine batches from 2 to 4096; 'none': no such rows)")
-    p.add_argument("--configs", default="kinematic:ideal,kinematic:camera,mjx:ideal",
-                   help="comma list of dynamics:sensing")
+    p.add_argument("--configs", default="kinematic:ideal,kinematic:camera,mjx:ideal,"
+                   "gymnax:CartPole-v1", help="comma list of dynamics:sensing, or gymnax:NAME "
+                   f"(a positive control: {', '.join(GYMNAX_CONFIGS)})")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="config override (repeatable), as `qran run --set`")
     p.add_argument("--untuned", action="store_true", help="also each engine row with "
@@ -273,7 +287,7 @@ def main(argv: list[str] | None = None) -> None:
           f"{info['loadavg_1_5_15_at_start'][0]:.2f})", flush=True)
     configs = plan(a)
     rows = []
-    for dyn in dict.fromkeys(d for d, *_ in configs):
+    for dyn in dict.fromkeys(d for d, *_ in configs if d != "gymnax"):
         steps = a.baseline_steps or max((chunks + 1) * s for d, _, _, s in configs if d == dyn)
         rows.append(baseline_row(dyn, steps))
         print(f"  numpy-seq {dyn:9s} ideal  batch      1: "

@@ -406,8 +406,9 @@ def _versions() -> dict[str, str]:
 
 
 def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: str,
-            verbose: bool = False, stream=sys.stderr) -> list[str]:
-    """Runs and writes every experiment, one progress line each; returns divergence lines."""
+            verbose: bool = False, stream=sys.stderr) -> list[tuple[Experiment, str]]:
+    """Runs and writes every experiment, one progress line each; returns (experiment, line) of
+    every condition whose Q-values went non-finite on some seed."""
     import jax
 
     device = provenance_mod.device_info()
@@ -434,7 +435,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
             summary = results_mod.summarize(res)
         bad = [(c["condition"], c["train"].get("diverged_fraction") or 0.0) for c in summary]
         bad = [f"{exp.name} condition {c}: {100 * f:.0f}% of seeds" for c, f in bad if f > 0]
-        diverged += bad
+        diverged += [(exp, line) for line in bad]
         done += exp.cost
         elapsed = time.perf_counter() - start
         eta = elapsed * (total - done) / done if done else float("nan")
@@ -773,7 +774,7 @@ def main(args: argparse.Namespace) -> int:
     import jax
 
     profile_label = args.profile or "as in configs/paper (paper)"
-    diverged: list[str] = []
+    diverged: list[tuple[Experiment, str]] = []
     if not args.report_only:
         print(f"qran reproduce: {len(experiments)} experiment{'s' if len(experiments) != 1 else ''} "
               f"({', '.join(e.name for e in experiments)}) on {jax.devices()[0].device_kind}, "
@@ -792,8 +793,21 @@ def main(args: argparse.Namespace) -> int:
                                command_line(args))
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
           f"({_fmt_s(time.perf_counter() - start)})")
-    if diverged:
-        print(f"qran: error: Q-values became non-finite during training ({'; '.join(diverged)});"
+    return _divergence_status(diverged, out, args.strict)
+
+
+def _divergence_status(diverged: Sequence[tuple[Experiment, str]], out: Path,
+                       strict: bool) -> int:
+    """The exit status after the report: 3 if a claim's run diverged (as ``qran run``), or a
+    study or control part's and ``--strict``; else 0, with a warning naming the parts."""
+    claims = [line for e, line in diverged if e.study is None]
+    parts = [line for e, line in diverged if e.study is not None]
+    if parts:
+        word = "error" if strict else "warning"
+        print(f"qran: {word}: Q-values became non-finite in study parts ({'; '.join(parts)}); "
+              f"the report's health column shows it (non-finite Q), the results are in "
+              f"{out / 'runs'}", file=sys.stderr)
+    if claims:
+        print(f"qran: error: Q-values became non-finite during training ({'; '.join(claims)});"
               f" the results are in {out / 'runs'}", file=sys.stderr)
-        return 3
-    return 0
+    return 3 if claims or (parts and strict) else 0

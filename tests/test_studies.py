@@ -362,3 +362,26 @@ def test_tiny_readings_end_to_end(tmp_path):
     md = (out / "REPORT.md").read_text()
     assert "## What it takes" in md and "(figures/study-readings.png)" in md
     assert (out / "figures" / "study-readings.png").read_bytes()[:8] == PNG
+
+
+def test_cells_identical_to_the_faithful_one_are_named_and_tau_explained():
+    from qran_jax.base.stats import rate_stats, steps_stats
+
+    ok = np.zeros((4, 3), bool)
+    ok[0] = True
+    steps = np.where(ok, 400, 1000)
+
+    def cell(name, deps, s=steps):
+        return studies.StudyCell("sensitivity", name, name, 0, name, "", deps, rate_stats(ok),
+                                 steps_stats(ok, s), success=ok, steps_array=s,
+                                 reference={"ran": {"d_max": 0.7, "d_min": 0.07}})
+
+    res = studies.StudyResult(studies.STUDY_BY_ID["sensitivity"], "", [])
+    res.cells = [cell("faithful", {}), cell("tau=10", {"ran.tau": 10.0}),
+                 cell("tau=100", {"ran.tau": 100.0}), cell("rho=4", {"ran.rho": 4.0}, steps + 1)]
+    note = studies._identical_note(res)
+    assert note.startswith("Identical to the faithful cell in every seed's and pose's outcome "
+                           "and steps: tau=10, tau=100.")
+    assert "23 to 230 here" in note  # tau ln(10)
+    res.cells = res.cells[:1] + res.cells[3:]
+    assert studies._identical_note(res) is None

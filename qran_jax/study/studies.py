@@ -83,7 +83,8 @@ LITERAL_FIELDS = ("ran.width_form", "ran.novelty_test", "ran.center_update", "ra
 TABLE_I_FIELDS = ("ran.rho", "ran.kappa", "ran.eta0", "ran.err_threshold", "ran.d_min",
                   "ran.d_max", "ran.tau", "qlearning.epsilon0", "qlearning.gamma")
 HEALTH_FLAG_WORDS = {"centres_outside": "centres", "q_outside": "Q range",
-                     "max_abs_q": "max |Q|", "no_failure_insertion": "no failure insertion"}
+                     "max_abs_q": "max |Q|", "no_failure_insertion": "no failure insertion",
+                     "diverged": "non-finite Q"}
 
 
 def departure_kind(key: str) -> str:
@@ -173,9 +174,13 @@ class StudyCell:
 
 
 def _health_shares(run: RunData, c: int) -> dict[str, float]:
-    """Share of seeds with each health flag (docs/outputs.md) and with any (``"any"``)."""
+    """Share of seeds with each health flag (docs/outputs.md), with Q-values that went
+    non-finite in training (``"diverged"``) and with any (``"any"``)."""
     flags = {n: np.asarray(run.arrays[f"health_flag_{n}"][c], bool) for n in HEALTH_FLAG_WORDS
              if f"health_flag_{n}" in run.arrays}
+    diverged = run.train("diverged", c) if "train_diverged" in run.arrays else None
+    if flags and diverged is not None and diverged.shape[1]:
+        flags["diverged"] = np.asarray(diverged[:, -1], bool)
     if not flags:
         return {}
     out = {n: float(f.mean()) for n, f in flags.items()}
@@ -247,8 +252,38 @@ def analyze_study(study_id: str, runs: Sequence[RunData], dynamics: str = "") ->
         a = runs[0].arrays["eval_qran_success"] if "qran" in runs[0].controllers else None
         res.seeds = runs[0].seeds
         res.poses = int(a.shape[2]) if a is not None else 0
-    res.notes += [n for n in (_study_health_note(res), _study_growth_note(res)) if n]
+    res.notes += [n for n in (_study_health_note(res), _study_growth_note(res),
+                              _identical_note(res)) if n]
     return res
+
+
+def _same_outcomes(a: StudyCell, b: StudyCell) -> bool:
+    """Whether two cells gave every seed and pose the same outcome and steps."""
+    return (a.success is not None and b.success is not None and a.success.shape ==
+            b.success.shape and np.array_equal(a.success, b.success)
+            and np.array_equal(a.steps_array, b.steps_array))
+
+
+def _identical_note(res: StudyResult) -> str | None:
+    """Cells whose every evaluation episode equals the faithful cell's, said rather than left
+    to be guessed; for ``ran.tau``, why (the novelty distance's decay)."""
+    faithful = next((c for c in res.cells if not c.departures), None)
+    same = [c for c in res.cells if c.departures and faithful is not None
+            and _same_outcomes(c, faithful)]
+    if not same:
+        return None
+    text = (f"Identical to the faithful cell in every seed's and pose's outcome and steps: "
+            f"{', '.join(c.name for c in same)}.")
+    taus = [float(c.departures["ran.tau"]) for c in same if set(c.departures) == {"ran.tau"}]
+    ref = faithful.reference.get("ran") or {}
+    if taus and ref.get("d_max") and ref.get("d_min"):
+        n = [t * math.log(float(ref["d_max"]) / float(ref["d_min"])) for t in taus]
+        text += (f" For ran.tau: the novelty distance d = max(d_max e^(-n/tau), d_min) (eq. 11) "
+                 f"reaches d_min after n = tau ln(d_max / d_min) updates (one an agent step), "
+                 f"{min(n):.0f} to {max(n):.0f} here, a fraction of the first training episode; "
+                 "from then on tau changes nothing (eta is constant in the canonical decay), "
+                 "and identical outcomes say that no insertion came before it.")
+    return text
 
 
 def _study_health_note(res: StudyResult) -> str | None:
@@ -259,7 +294,9 @@ def _study_health_note(res: StudyResult) -> str | None:
             f"{len(res.cells)} cells; the table gives the share of seeds with any flag and the "
             "flags behind it (centres: a centre outside the input box; Q range: a Q-value "
             "outside the reachable return range; max |Q|: beyond it or not finite; no failure "
-            "insertion: a growing RAN met failures without inserting a neuron).")
+            "insertion: a growing RAN met failures without inserting a neuron; non-finite Q: "
+            "the Q-values went non-finite in training, the cell's numbers are those of the "
+            "diverged learners as they stand).")
 
 
 def _study_growth_note(res: StudyResult) -> str | None:
