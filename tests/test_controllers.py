@@ -50,3 +50,32 @@ def test_to_discrete_batches_and_returns_int32():
     idx = jax.jit(controllers.to_discrete)(v, jnp.asarray(FIVE_ACTIONS))
     assert idx.dtype == jnp.int32 and idx.shape == (2, 2)
     np.testing.assert_array_equal(idx, [[0, 4], [2, 2]])
+
+
+def test_the_behaviour_policy_evaluates_as_the_linear_prior_mapped_to_the_action_set():
+    """``linear_discrete``: every command is the action of A nearest eq. (15) at the sensed
+    angles the step started from (the trajectory rows hold the angles after each step)."""
+    from pathlib import Path
+
+    from qran_jax.run import config, engine
+
+    sets = ["experiment.seeds=2", "experiment.train_episodes=1", "experiment.eval_poses=3",
+            "experiment.trajectory_seeds=1", "experiment.chunk_steps=500",
+            "experiment.controllers=['linear', 'linear_discrete']", "env.t_max=300",
+            "qlearning.actions=[-8.0, -4.0, 0.0, 4.0, 8.0]"]
+    cfg = config.load(Path(__file__).resolve().parents[1] / "configs" / "quickstart.toml", sets)
+    res = engine.run(cfg, progress=False)
+    traj, mask = res.trajectories["linear_discrete"]
+    fields = res.traj_fields
+    v = traj[0, 0, ..., fields.index("v_rot_deg_s")]
+    alpha, beta = (traj[0, 0, ..., fields.index(f"{k}_deg")] for k in ("alpha", "beta"))
+    gains = cfg.controller
+    expected = gains.k_alpha * alpha[:, :-1] + gains.k_beta * beta[:, :-1]  # eq. (15), float64
+    acts = np.array(cfg.qlearning.actions)
+    nearest = acts[np.argmin(np.abs(expected[..., None] - acts), axis=-1)]
+    both = mask[0, 0, :, 1:]
+    assert both.sum() > 100
+    np.testing.assert_array_equal(v[:, 1:][both], nearest[both])
+    assert set(np.unique(v[mask[0, 0]])) <= set(acts)
+    assert not np.array_equal(res.trajectories["linear"][0][..., fields.index("v_rot_deg_s")],
+                              traj[..., fields.index("v_rot_deg_s")])

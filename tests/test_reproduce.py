@@ -51,7 +51,8 @@ def test_one_config_per_claim_as_the_issue_says():
     assert by["online-2m"].experiment.trajectory_seeds > 0
     assert by["no-bootstrap"].qlearning.prior == "none"
     assert by["layered-4m"].qlearning.prior == "ran" and by["layered-4m"].env.start_distance_m == 4
-    assert by["layered-4m"].experiment.controllers == ("linear", "ran", "qran")
+    assert by["layered-4m"].experiment.controllers == ("linear", "ran", "ran_discrete", "qran")
+    assert by["online-2m"].experiment.controllers == ("linear", "linear_discrete", "qran")
     assert dict(by["action-set"].sweep) == {"qlearning.actions": ([-8.0, 8.0],
                                                                   [-8.0, -4.0, 0.0, 4.0, 8.0])}
     assert dict(by["basis"].sweep) == {"ran.basis": ("gaussian", "quadratic")}

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from qran_jax import tasks
 from qran_jax.learn import qlearning, ran
-from qran_jax.run.config import Config, SupervisedConfig
+from qran_jax.run.config import DISCRETE, Config, SupervisedConfig
 from qran_jax.tasks import protocol
 
 # fold_in tags that separate the random streams of one seed.
@@ -109,8 +109,9 @@ def state_dim(cond: Condition) -> int:
 
 
 def needs_supervised(cond: Condition, evaluated: tuple[str, ...]) -> bool:
-    """Whether the supervised RAN controller must be trained: it is the prior or is evaluated."""
-    return cond.q.prior == "ran" or "ran" in evaluated
+    """Whether the supervised RAN controller must be trained: it is the prior or is evaluated
+    (as it is or discretized)."""
+    return cond.q.prior == "ran" or "ran" in evaluated or "ran" + DISCRETE in evaluated
 
 
 def prior_action_value(cond: Condition, prior_net: ran.RANState, obs: jax.Array,
@@ -271,12 +272,18 @@ class Outcome(NamedTuple):
 
 
 def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) -> jax.Array:
-    """The task's action of evaluated controller ``which``: "qran" (greedy on Q) or one of the
-    task's priors (docking: "linear", "ran"; a rotational velocity in deg/s)."""
+    """The task's action of evaluated controller ``which``: "qran" (greedy on Q), one of the
+    task's priors (docking: "linear", "ran"; a rotational velocity in deg/s) or a prior's
+    "<prior>_discrete" (its action mapped to the nearest of the action set: the behaviour
+    policy of eq. (3) with epsilon = 0)."""
     c = setup.cond
     if which == "qran":
         q = qlearning.q_values(c.ran, net, c.q, learner_state(c, obs))
         return task_of(c).action(c.q.actions, qlearning.greedy_action(q))
+    if which.endswith(DISCRETE):
+        v = prior_action_value(c, prior_net, obs, which.removesuffix(DISCRETE))
+        task = task_of(c)
+        return task.action(c.q.actions, task.nearest(v, jnp.asarray(c.q.actions)))
     return prior_action_value(c, prior_net, obs, which)
 
 

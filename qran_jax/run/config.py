@@ -37,7 +37,10 @@ from qran_jax.tasks.docking import EnvParams
 from qran_jax.tasks.docking.controllers import ControllerParams
 from qran_jax.tasks.docking.profiles import DEFAULT_PROFILE
 
-CONTROLLERS = ("linear", "ran", "qran")
+# "<prior>_discrete": the prior's action mapped to the nearest of the action set, the behaviour
+# policy of eq. (3) without its random actions (issue 24)
+DISCRETE = "_discrete"
+CONTROLLERS = ("linear", "ran", "qran", "linear" + DISCRETE, "ran" + DISCRETE)
 INT_RANGE = (-(2**31), 2**31 - 1)  # every integer field ends up in an int32 array or a shape
 # A sweep with at most this many conditions is checked combination by combination when loaded;
 # a larger one is checked by engine.build (which builds every condition before any JAX work).
@@ -59,7 +62,9 @@ class ExperimentConfig:
       train_episodes: Q-RAN training episodes per seed (each with a fresh start pose).
       eval_poses: evaluation start poses, drawn once and shared by every seed and controller.
       controllers: controllers to evaluate: any of "linear" (eq. 15), "ran" (supervised RAN,
-        Section V-B), "qran" (greedy on the learned Q, eq. 4).
+        Section V-B), "qran" (greedy on the learned Q, eq. 4), and "linear_discrete" /
+        "ran_discrete": that prior's action mapped to the nearest of ``qlearning.actions``,
+        the behaviour policy of eq. (3) without its random actions.
       chunk_steps: agent steps per compiled training chunk (progress is printed between chunks).
       trajectory_seeds: seeds whose evaluation trajectories are saved (all seeds' outcomes are).
       start_capacity: the Q-RAN's padded buffers start training at this many slots and
@@ -299,10 +304,11 @@ def check_task(config: Config) -> None:
     if q.prior not in (*task.priors, "none"):
         raise ConfigError(f"[qlearning] prior = {q.prior!r} is not a prior of {named}; "
                           f"allowed: {', '.join((*task.priors, 'none'))}")
+    allowed = (*task.priors, *(p + DISCRETE for p in task.priors), "qran")
     for name in config.experiment.controllers:
-        if name not in (*task.priors, "qran"):
+        if name not in allowed:
             raise ConfigError(f"[experiment] controllers: {name!r} is not a controller of "
-                              f"{named}; allowed: {', '.join((*task.priors, 'qran'))}")
+                              f"{named}; allowed: {', '.join(allowed)}")
     if q.state not in task.states:
         raise ConfigError(f"[qlearning] state = {q.state!r} is not a state of {named}; "
                           f"allowed: {', '.join(task.states)}")

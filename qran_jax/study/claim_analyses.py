@@ -10,6 +10,7 @@ gives each row its verdict by the rule (``verdicts.RULE``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -67,6 +68,7 @@ from qran_jax.study.fmt import (
 )
 from qran_jax.study.measures import CHATTER_WINDOW, path_length_mm, sign_changes, window_values
 from qran_jax.study.verdicts import (
+    HOLDS,
     INCONCLUSIVE,
     MARGIN_EPISODES,
     MARGIN_NEURONS,
@@ -244,6 +246,56 @@ def _neuron_rows(run: RunData, c: int) -> list[Row]:
     return rows
 
 
+def behaviour_rows(run: RunData, c: int, which: str, paper_qran: PaperResult | None
+                   ) -> tuple[list[Row], str | None]:
+    """The behaviour policy ``which`` (a prior discretized to the action set, eq. 3 without its
+    random actions) as a controller: its success and steps against the paper's Q-RAN by the
+    rule that judges Q-RAN's own rows, and greedy Q-RAN against it (rows, none primary), with a
+    note saying whether the discretization alone accounts for the paper's effect.
+
+    Returns:
+      ([], None) if the run did not evaluate ``which``.
+    """
+    if which not in run.controllers:
+        return [], None
+    s, t, _ = run.eval(which, c)
+    r, st = rate_stats(s), steps_stats(s, t)
+    name = NAMES.get(which, which)
+    rows = []
+    if paper_qran is not None:
+        rows += [_match_rate_row(f"{name}: success rate (paper: Q-RAN's)", r, paper_qran),
+                 _match_steps_row(f"{name}: steps to the goal (paper: Q-RAN's)", st, paper_qran)]
+    rows += _controller_rows(run, c, "qran", which, None, None, False)
+    rows = [dataclasses.replace(row, primary=False) for row in rows]
+    if paper_qran is None:
+        return rows, None
+    both = rows[0].verdict == HOLDS and rows[1].verdict == HOLDS
+    return rows, (
+        f"The behaviour policy alone ({name}: the prior's action mapped to the nearest of the "
+        f"action set, the data Q-RAN learns from without its random actions) docks "
+        f"{fmt(r['rate'])} in {fmt(st['mean'], '.0f')} steps: "
+        + ("it **matches the paper's Q-RAN on both rows, so the discretization alone accounts "
+           "for the paper's effect** here; a learner need only recover its behaviour policy."
+           if both else "it does not match the paper's Q-RAN on both rows (see the table), so "
+           "the discretization alone does not account for the paper's effect here."))
+
+
+def labelled_behaviour_rows(run: RunData, conditions: Sequence[tuple[str, int]],
+                            which: str = "linear_discrete") -> list[Row]:
+    """``behaviour_rows`` (without the paper, which has no numbers for these conditions) for
+    each (label, condition), the label before each row's name; none if not evaluated."""
+    out = []
+    for label, c in conditions:
+        rows, _ = behaviour_rows(run, c, which, None)
+        if rows:
+            s, t, _ = run.eval(which, c)
+            out.append(Row(f"{label}: {NAMES[which]}: success rate; steps", "(not reported)",
+                           f"{fmt_rate(rate_stats(s))}; {fmt_steps(steps_stats(s, t))}", "-",
+                           NO_VERDICT))
+        out += [dataclasses.replace(r, what=f"{label}: {r.what}") for r in rows]
+    return out
+
+
 def analyze_online(run: RunData) -> ClaimResult:
     """Claim 1 (Section V-A, 2 m): Q-RAN bootstrapped by the linear controller vs linear."""
     res = ClaimResult(CLAIM_BY_ID["online-2m"], "", run.name)
@@ -258,14 +310,16 @@ def analyze_online(run: RunData) -> ClaimResult:
         _match_rate_row("Q-RAN: success rate", rq, PAPER_QRAN_2M),
         _match_steps_row("Q-RAN: steps to the goal", stq, PAPER_QRAN_2M),
     ]
-    res.rows += _neuron_rows(run, 0)
+    rows, behaviour = behaviour_rows(run, 0, "linear_discrete", PAPER_QRAN_2M)
+    res.rows += rows + _neuron_rows(run, 0)
     res.rows += _chatter_rows(run, 0, "linear", "qran")
     res.rows.append(_path_row(run, 0, "linear", "qran", "Q-RAN's path is straighter (Fig. 4a)"))
     res.paper = "Q-RAN 10/10, 405 ± 12 steps; linear 8/10, 458 ± 14"
     res.ours = (f"Q-RAN {fmt(rq['rate'])}, {fmt(stq['mean'], '.0f')} steps; linear "
                 f"{fmt(rl['rate'])}, {fmt(stl['mean'], '.0f')} steps")
-    res.notes += [n for n in (_episodes_note(run), _failure_note(run, 0, ["linear", "qran"]),
-                              _probe_note(run, 0)) if n]
+    res.notes += [n for n in (_episodes_note(run), _failure_note(run, 0, [
+        c for c in ("linear", "linear_discrete", "qran") if c in run.controllers]),
+        _probe_note(run, 0), behaviour) if n]
     return res
 
 
@@ -344,6 +398,8 @@ def analyze_layered(run: RunData) -> ClaimResult:
         rates[name], steps[name] = rate_stats(s), steps_stats(s, t)
         res.rows += [_match_rate_row(f"{NAMES[name]}: success rate", rates[name], paper),
                      _match_steps_row(f"{NAMES[name]}: steps to the goal", steps[name], paper)]
+    rows, behaviour = behaviour_rows(run, 0, "ran_discrete", PAPER_QRAN_4M)
+    res.rows += rows
     res.rows += [_path_row(run, 0, "linear", "ran", "the RAN controller improves the trajectory"
                            " (Fig. 7)"),
                  _path_row(run, 0, "ran", "qran", "Q-RAN improves it further, less overshoot "
@@ -351,8 +407,9 @@ def analyze_layered(run: RunData) -> ClaimResult:
     res.paper = "Q-RAN 10/10, 518 ± 19; RAN 9/10, 618 ± 28; linear 7/10, 685 ± 30"
     res.ours = ", ".join(f"{NAMES[n]} {fmt(rates[n]['rate'])}, {fmt(steps[n]['mean'], '.0f')}"
                          for n in ("qran", "ran", "linear"))
-    res.notes += [n for n in (_failure_note(run, 0, ["linear", "ran", "qran"]),
-                              _probe_note(run, 0)) if n]
+    res.notes += [n for n in (_failure_note(run, 0, [
+        c for c in ("linear", "ran", "ran_discrete", "qran") if c in run.controllers]),
+        _probe_note(run, 0), behaviour) if n]
     return res
 
 
@@ -415,6 +472,7 @@ def analyze_action_set(run: RunData) -> ClaimResult:
         Row("Q-RAN {-8, -4, 0, 4, 8}: success rate; steps", "(not reported)",
             f"{fmt_rate(r5)}; {fmt_steps(st5)}", "-", NO_VERDICT),
     ]
+    res.rows += labelled_behaviour_rows(run, [("{-8, 8}", c2), ("{-8, -4, 0, 4, 8}", c5)])
     chatter = {}
     for c in (c2, c5):
         t = run.traj("qran", c)
@@ -498,6 +556,7 @@ def analyze_basis(run: RunData) -> ClaimResult:
     rg, rq = rate_stats(sg), rate_stats(sq)
     res.rows += no_gain_rows("the Gaussian", "the quadratic basis", (sg, stg), (sq, stq),
                              "none (implied)", primary=False)
+    res.rows += labelled_behaviour_rows(run, [("Gaussian", cg), ("quadratic", cq)])
     for name, c in (("Gaussian", cg), ("quadratic", cq)):
         n = run.train("neurons", c)
         if n.shape[1]:

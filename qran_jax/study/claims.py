@@ -18,7 +18,9 @@ from qran_jax.study.calibration import PAPER_LINEAR, PAPER_RAN, PaperResult
 from qran_jax.study.verdicts import combine
 
 # The controllers as the report names them.
-NAMES = {"linear": "linear", "ran": "RAN", "qran": "Q-RAN"}
+NAMES = {"linear": "linear", "ran": "RAN", "qran": "Q-RAN",
+         "linear_discrete": "behaviour (linear discretized)",
+         "ran_discrete": "behaviour (RAN discretized)"}
 
 # The paper's numbers (10 trials per controller; "+-" read as the spread of the trials, as in
 # docs/calibration.md).
@@ -99,11 +101,12 @@ class Strip:
 
 
 def strip_episodes(run: RunData) -> list[Strip]:
-    """For each evaluated controller, the first successful and the first failed evaluation
-    episode among the trajectory seeds (by condition, then seed, then pose), not drawn yet;
-    where there is none the strip says so."""
+    """For each evaluated controller (the behaviour policies "<prior>_discrete" aside: their
+    rows are in the table), the first successful and the first failed evaluation episode among
+    the trajectory seeds (by condition, then seed, then pose), not drawn yet; where there is
+    none the strip says so."""
     out = []
-    for ctrl in run.controllers:
+    for ctrl in (c for c in run.controllers if not c.endswith("_discrete")):
         traj = run.arrays.get(f"traj_{ctrl}")
         n_traj = 0 if traj is None else traj.shape[1]
         success = np.asarray(run.arrays[f"eval_{ctrl}_success"][:, :n_traj], bool)

@@ -177,8 +177,11 @@ def save(fig: Figure, path: str | os.PathLike) -> Path:
 FIGURES = ("learning", "neurons", "trajectories", "profiles", "policy", "sweep")
 FIG_BOOT = 500  # bootstrap resamples of the learning-curve bands
 CONTROLLER_STYLE = {"linear": ("tab:green", "-."), "ran": ("black", "--"),
-                    "qran": ("tab:red", "-")}
-CONTROLLER_NAME = {"linear": "linear (eq. 15)", "ran": "RAN (supervised)", "qran": "Q-RAN"}
+                    "qran": ("tab:red", "-"), "linear_discrete": ("tab:olive", ":"),
+                    "ran_discrete": ("tab:gray", ":")}
+CONTROLLER_NAME = {"linear": "linear (eq. 15)", "ran": "RAN (supervised)", "qran": "Q-RAN",
+                   "linear_discrete": "linear, discretized (behaviour)",
+                   "ran_discrete": "RAN, discretized (behaviour)"}
 
 
 class PlotError(ValueError):
