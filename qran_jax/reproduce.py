@@ -642,7 +642,8 @@ def control_figures(res: controls_mod.ControlResult, fig_dir: Path) -> list[str]
 
     if not res.cells:
         return []
-    shown = [c for c in res.cells if not c.cell.departures or c is res.chosen or not c.is_qran]
+    best = res.chosen or controls_mod.best_qran(res.spec, res.cells)
+    shown = [c for c in res.cells if not c.cell.departures or c is best or not c.is_qran]
     fig = plots.learning_figure([(c.cell.name, c.curves) for c in shown],
                                 title=f"{res.spec.title}: training episodes")
     curves = plots.save(fig, fig_dir / f"control-{res.spec.id}-learning.png")

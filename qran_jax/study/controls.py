@@ -39,6 +39,8 @@ class ControlSpec:
       level: the bar's value.
       lower_is_better: whether fewer steps are better (MountainCar) or more (CartPole).
       anchor: the textbook reference the baselines are compared with.
+      anchor_steps: the anchor's range of steps per training episode for tile coding, if it
+        gives one.
     """
 
     id: str
@@ -47,13 +49,14 @@ class ControlSpec:
     level: float
     lower_is_better: bool
     anchor: str
+    anchor_steps: tuple[float, float] | None = None
 
 
 CONTROLS: tuple[ControlSpec, ...] = (
     ControlSpec("mountaincar", "MountainCar-v0", "success", 0.9, True,
                 "Sutton & Barto (2nd ed.), Fig. 10.2: semi-gradient Sarsa with 8 tilings of "
                 "tile coding reaches about 110-150 steps per episode by episode 500 (averaged "
-                "over 100 runs)."),
+                "over 100 runs).", (110.0, 150.0)),
     ControlSpec("cartpole", "CartPole-v1", "mean_steps", 195.0, False,
                 "CartPole's classic bar: an average episode length of 195 steps (Gym's "
                 "CartPole-v0 'solved' threshold; v1 allows 500); the uniform random policy "
@@ -158,7 +161,7 @@ def analyze_control(control_id: str, runs: Sequence[RunData]) -> ControlResult:
         res.seeds = runs[0].seeds
         res.poses = int(runs[0].arrays["eval_qran_success"].shape[2])
     res.chosen = smallest_passing(spec, res.cells)
-    res.lines += _verdict_lines(res)
+    res.lines += _verdict_lines(res) + _anchor_lines(res)
     if runs and "health_return_bounds" in runs[0].arrays:
         lo, hi = (float(v) for v in np.asarray(runs[0].arrays["health_return_bounds"]).ravel()[:2])
         if not lo <= 0.0 <= hi:
@@ -167,6 +170,35 @@ def analyze_control(control_id: str, runs: Sequence[RunData]) -> ControlResult:
                 "starts from (Section III) is outside it: here the 'Q range' health flag also "
                 "counts states whose Q is still at its start, not only overshoot.")
     return res
+
+
+def best_qran(spec: ControlSpec, cells: Sequence[ControlCell]) -> ControlCell | None:
+    """The Q-RAN cell with the highest lower bound of the bar's measure (None if none)."""
+    def lower(c: ControlCell) -> float:
+        lo = c.cell.lower if spec.bar == "success" else c.greedy_steps["ci"][0]
+        return lo if finite(lo) else -math.inf
+
+    qran = [c for c in cells if c.is_qran]
+    return max(qran, key=lower) if qran else None
+
+
+def _anchor_lines(res: ControlResult) -> list[str]:
+    """Where the tile coder stands against the anchor's range (if the spec gives one)."""
+    rng = res.spec.anchor_steps
+    tiles = [c for c in res.cells if c.cell.departures.get("qlearning.approximator") == "tiles"]
+    if rng is None or not tiles:
+        return []
+    c = tiles[0]
+
+    def where(x: float) -> str:
+        return "within" if rng[0] <= x <= rng[1] else "above" if x > rng[1] else "below"
+
+    n = c.curves["steps"].shape[1] if "steps" in c.curves else 0
+    return [f"Against the anchor ({rng[0]:.0f}-{rng[1]:.0f} steps): tile coding here takes "
+            f"{fmt_mean(c.last_steps)} steps over its last {LAST} of {n} training episodes "
+            f"({where(c.last_steps['mean'])} it; they explore with epsilon 0.1, the anchor's "
+            f"Sarsa by optimistic values) and {fmt_mean(c.greedy_steps)} greedily "
+            f"({where(c.greedy_steps['mean'])} it)."]
 
 
 def _verdict_lines(res: ControlResult) -> list[str]:
@@ -186,8 +218,12 @@ def _verdict_lines(res: ControlResult) -> list[str]:
                    "failed by its learner.")
     c = res.chosen
     if c is None:
+        best = best_qran(spec, res.cells)
         out.append(f"**No Q-RAN cell clears the bar.** Of the {sum(x.is_qran for x in res.cells)}"
-                   " Q-RAN cells run none does; untested combinations may.")
+                   " Q-RAN cells run none does; untested combinations may."
+                   + (f" The closest: {best.cell.name} ({departures_text(best.cell.departures)}"
+                      f"), greedy success {fmt_rate(best)}, greedy episode length "
+                      f"{fmt_mean(best.greedy_steps)}." if best is not None else ""))
     else:
         out.append(f"What it takes: the smallest tested change of Table I's Q-RAN that clears "
                    f"the bar is **{c.cell.name}** ({c.cell.n_departures} changed field"
