@@ -196,6 +196,43 @@ def _reproduce(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from None
 
 
+def _headroom(args: argparse.Namespace, config, out, seed: int) -> int:
+    """``qran probe --improve``: rollout policy improvement over the behaviour policy
+    (``study.headroom``, docs/probes.md): improve.json and improve.npz."""
+    import json
+    import time
+
+    import jax
+    import numpy as np
+
+    from qran_jax.run.atomic import atomic_dir
+    from qran_jax.study import headroom
+
+    for flag, value in (("--decision-period", args.decision_period),
+                        ("--rollouts", args.rollouts)):
+        if value < 1:
+            raise UsageError(f"{flag} {value}: must be at least 1")
+    start = time.perf_counter()
+    improved, base = jax.block_until_ready(headroom.headroom(
+        config.env, config.controller, config.qlearning.actions, config.qlearning.gamma,
+        jax.random.key(seed), args.trajectories, args.decision_period, args.rollouts))
+    summary = headroom.summarize(improved, base)
+    settings = {"poses": args.trajectories, "seed": seed, "decision_period": args.decision_period,
+                "rollouts": args.rollouts, "base": "linear_discrete (eq. 15 on "
+                "qlearning.actions, no exploration)",
+                "wall_s": round(time.perf_counter() - start, 2), "versions": _versions()}
+    with atomic_dir(out, args.force) as tmp:
+        (tmp / "improve.json").write_text(json.dumps(
+            {"summary": summary, "config": config.to_dict(), "improve": settings}, indent=2,
+            allow_nan=False, default=float))
+        np.savez_compressed(tmp / "improve.npz", **{
+            f"{name}_{k}": np.asarray(v) for name, e in (("improved", improved), ("base", base))
+            for k, v in e._asdict().items()})
+    print(headroom.console_table(summary, args.decision_period, args.rollouts))
+    print(f"wrote {out}/improve.json, improve.npz ({settings['wall_s']:.1f} s)")
+    return 0
+
+
 def _probe(args: argparse.Namespace) -> int:
     """Measures the action gap under the prior (docs/probes.md): probe.json and probe.npz."""
     import time
@@ -219,6 +256,8 @@ def _probe(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise UsageError(f"output directory {out} exists; pass --force to replace it")
     seed = config.experiment.root_seed if args.seed is None else args.seed
+    if args.improve:
+        return _headroom(args, config, out, seed)
     start = time.perf_counter()
     probe = jax.block_until_ready(value_probe.action_gaps(
         config.env, config.controller, config.qlearning.actions, config.qlearning.gamma,
@@ -340,6 +379,16 @@ def _parser() -> argparse.ArgumentParser:
     probe.add_argument("--seed", type=int, help="PRNG seed (default experiment.root_seed)")
     probe.add_argument("--out", help="output directory (default runs/probe-<experiment.name>)")
     probe.add_argument("--force", action="store_true", help="replace an existing output directory")
+    probe.add_argument("--improve", action="store_true",
+                       help="instead: one step of policy iteration by simulation on top of the "
+                       "behaviour policy (the linear prior discretized), against it on the same "
+                       "--trajectories start poses (docs/probes.md, 'Headroom')")
+    probe.add_argument("--decision-period", type=int, default=1, metavar="H",
+                       help="with --improve: steps between decisions, each action held H steps "
+                       "(default 1)")
+    probe.add_argument("--rollouts", type=int, default=1, metavar="R",
+                       help="with --improve: rollouts per action and decision, common random "
+                       "numbers across actions (default 1)")
     probe.set_defaults(func=_probe)
 
     ren = sub.add_parser("render", help="replay one evaluation episode and write it as an "

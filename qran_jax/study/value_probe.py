@@ -72,7 +72,7 @@ def prior_action(obs: jax.Array, controller_params: ControllerParams,
     return controllers.to_discrete(controllers.linear(obs, controller_params), actions)
 
 
-def _step(key: jax.Array, state: EnvState, action: jax.Array, env_params: EnvParams,
+def step_index(key: jax.Array, state: EnvState, action: jax.Array, env_params: EnvParams,
           actions: tuple[float, ...]) -> tuple[EnvState, jax.Array, jax.Array, jax.Array]:
     """One env step with action index ``action``: (state, reward, done, goal)."""
     v = jnp.asarray(actions, jnp.float32)[action]
@@ -130,7 +130,8 @@ def prior_states(noise_key: jax.Array, state: EnvState, n_states: int, env_param
         rec = _select(hit, jax.tree.map(lambda x: x[None], c.state), c.rec)
         alive = jnp.where(hit, ~c.done, c.alive)
         a = prior_action(c.state.obs, controller_params, actions)
-        s, _, d, goal = _step(jax.random.fold_in(noise_key, c.k), c.state, a, env_params, actions)
+        s, _, d, goal = step_index(jax.random.fold_in(noise_key, c.k), c.state, a, env_params,
+                                   actions)
         restart = ~c.replay & d  # the first pass ended after k + 1 steps: replay from the start
         return _PriorCarry(
             replay=c.replay | d, k=jnp.where(restart, 0, c.k + 1),
@@ -153,8 +154,9 @@ def prior_states(noise_key: jax.Array, state: EnvState, n_states: int, env_param
 
 def branch_return(noise_key: jax.Array, state: EnvState, first: jax.Array, env_params: EnvParams,
                   controller_params: ControllerParams, actions: tuple[float, ...],
-                  gamma: jax.Array) -> jax.Array:
-    """Q^pi(s, a): take action index ``first``, then follow pi to the episode's end.
+                  gamma: jax.Array, hold: jax.Array | int = 1) -> jax.Array:
+    """Q^pi(s, a): take action index ``first`` (for ``hold`` steps), then follow pi to the
+    episode's end.
 
     Returns ``sum_k gamma^k r_k`` over the env's own rewards (goal +1, failure or time-out -0.2,
     else -0.001), truncation at ``t_max`` counting from ``state.t``. Step k uses
@@ -162,8 +164,8 @@ def branch_return(noise_key: jax.Array, state: EnvState, first: jax.Array, env_p
     """
     def body(carry):
         k, s, _, ret, disc = carry
-        a = jnp.where(k == 0, first, prior_action(s.obs, controller_params, actions))
-        s, r, done, _ = _step(jax.random.fold_in(noise_key, k), s, a, env_params, actions)
+        a = jnp.where(k < hold, first, prior_action(s.obs, controller_params, actions))
+        s, r, done, _ = step_index(jax.random.fold_in(noise_key, k), s, a, env_params, actions)
         return k + 1, s, done, ret + disc * r, disc * gamma
 
     zero = jnp.zeros((), jnp.float32)

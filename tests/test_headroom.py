@@ -1,0 +1,55 @@
+"""Rollout policy improvement over the behaviour policy (study.headroom, `qran probe --improve`):
+the policy improvement theorem on a deterministic task, the common random numbers, the period."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from qran_jax.study import headroom
+from qran_jax.tasks import docking
+from qran_jax.tasks.docking.controllers import ControllerParams
+
+# ideal sensing, no latency or lag (the plain profile's defaults): every step is deterministic
+ENV = docking.EnvParams(sensing="ideal", start_distance_m=0.8, t_max=300)
+KEY = jax.random.key(3)
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {h: headroom.headroom(ENV, ControllerParams(), (-8.0, 8.0), 0.99, KEY, 6, period=h)
+            for h in (1, 10)}
+
+
+def test_the_improved_policy_is_never_worse_on_a_deterministic_task(runs):
+    """V^pi'(s0) >= V^pi(s0) at every start (policy improvement: the rollouts are exact Q^pi
+    when nothing is random), for each decision period (pi' improves on pi over options)."""
+    for h, (imp, base) in runs.items():
+        ri, rb = np.asarray(imp.ret), np.asarray(base.ret)
+        assert np.all(ri >= rb - 1e-5), (h, ri - rb)
+    imp, base = runs[1]
+    assert np.asarray(imp.departures).sum() > 0 and np.asarray(base.goal).all()
+
+
+def test_decisions_come_every_period_and_departures_are_counted(runs):
+    imp, _ = runs[10]
+    steps, dec = np.asarray(imp.steps), np.asarray(imp.decisions)
+    np.testing.assert_array_equal(dec, -(-steps // 10))
+    gaps = np.asarray(imp.gaps)
+    assert np.isfinite(gaps).sum() == dec.sum() and np.nanmin(gaps) >= 0
+    s = headroom.summarize(*runs[1])
+    assert s["poses"] == 6 and 0 < s["share_departing"] < 1
+    assert s["steps_diff"]["diff"] <= 0  # fewer steps to the goal here, paired by pose
+
+
+def test_with_one_action_twice_the_rollouts_tie_and_nothing_departs():
+    """Common random numbers: two copies of one action get the same rollout returns, so pi'
+    keeps pi's action and replays pi's episode step for step, under camera noise too."""
+    env = docking.EnvParams(start_distance_m=0.8, t_max=120)
+    imp, base = headroom.headroom(env, ControllerParams(), (8.0, 8.0), 0.99, KEY, 3, rollouts=2)
+    assert int(np.asarray(imp.departures).sum()) == 0
+    np.testing.assert_array_equal(imp.steps, base.steps)
+    np.testing.assert_array_equal(np.nanmax(np.asarray(imp.gaps)), 0.0)
+    with pytest.raises(ValueError, match="period = 0: must be at least 1"):
+        headroom.headroom(env, ControllerParams(), (8.0, -8.0), 0.99, KEY, 3, period=0)
