@@ -3,6 +3,7 @@ scaling. Each default is the paper's reading (tests/test_engine.py pins the defa
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -189,3 +190,96 @@ def test_variants_run_through_the_engine():
     assert np.isfinite(res.probe["health_max_abs_q"]).all()
     np.testing.assert_allclose(res.probe["return_bounds"][0], 2 * np.array(
         [-0.2 - 0.199 / (1 - 0.99**150), 1.0]), rtol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------
+# Variants that target a small action gap (issue 24): advantage learning, clipped targets,
+# double Q-learning, the conservative greedy that falls back on the prior.
+
+GRID = ran.RANConfig(capacity=32, growth="fixed_grid", grid_per_dim=3, eta0=0.5)
+
+
+def _trained(q, n=40, seed=0):
+    """A fixed-grid Q-net after ``n`` random transitions (so its Q-values differ)."""
+    net = qlearning.init_net(GRID, q, KEY)
+    net, _ = learn_many(GRID, dataclasses.replace(q, advantage=0.0, clip_targets=False),
+                        net, random_samples(n, 1, seed) + random_samples(n, 0, seed + 1))
+    return net
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 0.9])
+def test_advantage_learning_target_widens_the_gap_by_alpha(alpha):
+    q = qlearning.QConfig(q_form="per_action", advantage=alpha)
+    net = _trained(q)
+    s, s2 = jnp.array([0.3, 0.7]), jnp.array([0.6, 0.2])
+    qs = np.asarray(qlearning.q_values(GRID, net, q, s), np.float64)
+    q2 = np.asarray(qlearning.q_values(GRID, net, q, s2), np.float64)
+    a = int(np.argmin(qs))  # not the greedy action: its target is lowered by alpha x the gap
+    _, info = qlearning.learn(GRID, q, net, s, a, -0.001, s2, False)
+    expected = -0.001 + 0.99 * q2.max() - alpha * (qs.max() - qs[a])  # Bellemare et al. (2016)
+    assert float(info.target) == pytest.approx(expected, abs=1e-6)
+    assert qs.max() - qs[a] > 1e-3  # the test has a gap to widen
+
+
+def test_clipped_targets_stay_in_the_return_range():
+    q = qlearning.QConfig(q_form="per_action", clip_targets=True)
+    net = _trained(q)
+    s = jnp.array([0.5, 0.5])
+    bounds = (jnp.float32(-0.4), jnp.float32(1.0))
+    _, hi = qlearning.learn(GRID, q, net, s, 1, 5.0, s, True, bounds)
+    _, lo = qlearning.learn(GRID, q, net, s, 1, -5.0, s, True, bounds)
+    _, mid = qlearning.learn(GRID, q, net, s, 1, 0.3, s, True, bounds)
+    assert [float(hi.target), float(lo.target), float(mid.target)] == pytest.approx(
+        [1.0, -0.4, 0.3])
+    with pytest.raises(ValueError, match="needs the return bounds"):
+        qlearning.learn(GRID, q, net, s, 1, 5.0, s, True)
+
+
+def test_double_q_updates_one_net_toward_the_others_value_of_its_greedy_action():
+    q = qlearning.QConfig(q_form="per_action", double=True)
+    net = qlearning.init_net(GRID, q, KEY)
+    assert net.weights.shape[0] == 2  # two nets stacked
+    one = dataclasses.replace(q, double=False)
+    a = _trained(one, seed=3)
+    b = _trained(one, seed=5)
+    net = jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)
+    s, s2 = jnp.array([0.2, 0.4]), jnp.array([0.8, 0.5])
+    np.testing.assert_allclose(qlearning.q_values(GRID, net, q, s),
+                               (qlearning.q_values(GRID, a, one, s)
+                                + qlearning.q_values(GRID, b, one, s)) / 2, rtol=1e-6)
+    coins = {}
+    for k in range(8):
+        key = jax.random.key(k)
+        new, info = qlearning.learn(GRID, q, net, s, 1, -0.001, s2, False, key=key)
+        i = int(jax.random.bernoulli(key))
+        mine, other = (a, b) if i == 0 else (b, a)
+        greedy = int(np.argmax(qlearning.q_values(GRID, mine, one, s2)))
+        expected = -0.001 + 0.99 * float(qlearning.q_values(GRID, other, one, s2)[greedy])
+        assert float(info.target) == pytest.approx(expected, abs=1e-6)
+        np.testing.assert_array_equal(new.weights[1 - i], net.weights[1 - i])  # untouched
+        assert not np.array_equal(new.weights[i], net.weights[i])
+        coins[i] = True
+    assert coins == {0: True, 1: True}  # the coin takes both sides
+    assert int(qlearning.net_stats(q, net).neurons) == 2 * 2 * 9  # nets x actions x grid
+
+
+def test_double_q_and_advantage_learning_run_through_the_engine():
+    sets = ["experiment.train_episodes=2", "experiment.eval_poses=2", "experiment.seeds=2",
+            "experiment.chunk_steps=300", "experiment.trajectory_seeds=0", "env.t_max=150",
+            "env.sensing='ideal'", "ran.capacity=32",
+            "experiment.controllers=['linear_discrete', 'qran', 'qran_fallback']",
+            "sweep.qlearning.double=[false, true]"]
+    res = engine.run(C.load(ROOT / "configs" / "quickstart.toml",
+                            sets + ["qlearning.advantage=0.5", "qlearning.clip_targets=true",
+                                    "qlearning.fallback_margin=1e6"]), progress=False)
+    assert np.isfinite(res.probe["health_max_abs_q"]).all()
+    # a margin no Q can reach: the fallback is the behaviour policy, episode for episode
+    for name in ("success", "steps", "failure"):
+        np.testing.assert_array_equal(getattr(res.eval["qran_fallback"], name),
+                                      getattr(res.eval["linear_discrete"], name))
+
+
+def test_the_fallback_needs_a_prior():
+    with pytest.raises(C.ConfigError, match="'qran_fallback' falls back on the prior"):
+        C.load(ROOT / "configs" / "quickstart.toml",
+               ["qlearning.prior='none'", "experiment.controllers=['qran_fallback']"])

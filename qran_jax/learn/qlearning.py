@@ -18,6 +18,7 @@ features); ``init_net``, ``q_values``, ``learn``, ``advance`` and ``net_stats`` 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -79,6 +80,18 @@ class QConfig:
       tile_hash: 0 for dense features, else the size of the hashed table (static).
       tile_lr: the tile coder's total step size alpha, shared by its tilings (0.5: 0.5 / 8 per
         tiling, Fig. 10.2's best).
+      advantage: beyond the paper (issue 24): Baird's advantage learning, the action-gap
+        increasing operator of Bellemare et al. (2016): the target of eq. (5) minus
+        ``advantage * (max_u Q(s, u) - Q(s, a))``; 0 is Q-learning (the paper). Static: 0
+        computes nothing more, so the paper's runs stay as they were.
+      clip_targets: beyond the paper: the target clipped to the reachable return range
+        (``return_bounds``), so no target can overshoot what a return can be.
+      double: beyond the paper: double Q-learning (van Hasselt, 2010): two networks, a fair
+        coin picks the one a transition updates, its target is the other's value of its own
+        greedy action at s'; both act through their mean. False is the paper.
+      fallback_margin: the margin of the evaluated controller "qran_fallback" (a conservative
+        greedy that falls back on the prior: the prior's action unless another action's Q
+        exceeds the prior action's by more than this), in units of Q.
     """
 
     actions: tuple[float, ...] = (-8.0, 8.0)
@@ -100,6 +113,10 @@ class QConfig:
     tile_per_dim: int = 8
     tile_hash: int = 0
     tile_lr: float = 0.5
+    advantage: float = 0.0
+    clip_targets: bool = False
+    double: bool = False
+    fallback_margin: float = 0.01
 
     def __post_init__(self) -> None:
         own = "QConfig"
@@ -128,14 +145,17 @@ class QConfig:
         check_int(own, "tile_per_dim", self.tile_per_dim, 1, 1024)
         check_int(own, "tile_hash", self.tile_hash, 0, 2**26)
         check_range(own, "tile_lr", self.tile_lr, 0.0, 2.0, lo_open=True)
+        check_range(own, "advantage", self.advantage, 0.0, 1.0)
+        check_range(own, "fallback_margin", self.fallback_margin, 0.0, 1e6)
 
 
 jax.tree_util.register_dataclass(
     QConfig,
-    data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr"],
+    data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr", "fallback_margin"],
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
                  "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
-                 "tile_tilings", "tile_per_dim", "tile_hash"],
+                 "tile_tilings", "tile_per_dim", "tile_hash", "advantage", "clip_targets",
+                 "double"],
 )
 
 
@@ -244,6 +264,11 @@ def _init_ran(ran_config: ran.RANConfig, config: QConfig, m: int | None) -> ran.
     return ran.init(ran_config)
 
 
+def _single(config: QConfig) -> QConfig:
+    """The config of one net of a double Q-learner (``double``)."""
+    return dataclasses.replace(config, double=False)
+
+
 def tile_config(config: QConfig, dim: int) -> tiles.TileConfig:
     """The tile coder of ``config`` over inputs of ``dim`` components."""
     return tiles.TileConfig(dim=dim, n_tilings=config.tile_tilings,
@@ -260,6 +285,11 @@ def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array,
       key: initializes the MLP's hidden layers (unused by the RAN).
       m: the learner's state dimension (``state_dim``; needed for ``state = "observation"``).
     """
+    if config.double:  # two nets stacked on a leading axis [2]
+        k0, k1 = jax.random.split(key)
+        one = _single(config)
+        return jax.tree.map(lambda a, b: jnp.stack([a, b]), init_net(ran_config, one, k0, m),
+                            init_net(ran_config, one, k1, m))
     n_actions = len(config.actions)
     out = 1 if config.q_form == "joint" else n_actions
     if config.approximator == "mlp":
@@ -280,7 +310,11 @@ def _joint_inputs(config: QConfig, s: jax.Array, dtype) -> jax.Array:
 
 
 def q_values(ran_config: ran.RANConfig, net: QNet, config: QConfig, s: jax.Array) -> jax.Array:
-    """Q(s, u) for every u in A (eq. 2). s: normalized state [m]; returns [A]."""
+    """Q(s, u) for every u in A (eq. 2). s: normalized state [m]; returns [A]. A double
+    Q-learner's is the mean of its two nets'."""
+    if config.double:
+        one = _single(config)
+        return jnp.mean(jax.vmap(lambda n: q_values(ran_config, n, one, s))(net), axis=0)
     if config.approximator == "tiles":
         if config.q_form == "per_action":
             return tiles.apply(tile_config(config, s.shape[-1]), net, s)
@@ -355,6 +389,8 @@ def learn(
     reward: jax.Array,
     s_next: jax.Array,
     terminal: jax.Array,
+    bounds: tuple[jax.Array, jax.Array] | None = None,
+    key: jax.Array | None = None,
 ) -> tuple[QNet, LearnInfo]:
     """Steps 4-10 of Section III for one transition (s, a, r, s').
 
@@ -369,14 +405,62 @@ def learn(
       action: index into ``config.actions``.
       reward: the env's reward of the transition; the learner sees ``reward_scale * reward``.
       terminal: s' is a goal or failure state (or a time-out with ``timeout="terminal"``).
+      bounds: (lo, hi) of ``return_bounds``, for ``clip_targets``.
+      key: the coin of double Q-learning (``double``; unused otherwise).
     """
+    if config.double:
+        return _learn_double(ran_config, config, net, s, action, reward, s_next, terminal,
+                             bounds, key)
     reward = reward * config.reward_scale
     target = td_target(reward, q_values(ran_config, net, config, s_next), config.gamma, terminal)
+    target = shaped_target(config, target, lambda: q_values(ran_config, net, config, s), action,
+                           bounds)
     return _fit_sample(ran_config, config, net, s, action, target)
+
+
+def shaped_target(config: QConfig, target: jax.Array, q_s: Callable[[], jax.Array],
+                  action: jax.Array, bounds: tuple[jax.Array, jax.Array] | None) -> jax.Array:
+    """The variants' changes to eq. (5)'s target (none by default, the paper's).
+
+    Advantage learning (``advantage`` = alpha; Bellemare et al., 2016, after Baird):
+    ``target - alpha (max_u Q(s, u) - Q(s, a))``, which widens the gap between the greedy action
+    and the others; then, with ``clip_targets``, the target clipped to ``bounds``. ``q_s``
+    gives Q(s, .) before the update, computed only if advantage learning is on.
+    """
+    if config.advantage > 0.0:
+        q = q_s()
+        target = target - config.advantage * (jnp.max(q) - q[action])
+    if config.clip_targets:
+        if bounds is None:
+            raise ValueError("qlearning.clip_targets needs the return bounds (pass bounds)")
+        target = jnp.clip(target, bounds[0], bounds[1])
+    return target
+
+
+def _learn_double(ran_config: ran.RANConfig, config: QConfig, net: QNet, s: jax.Array,
+                  action: jax.Array, reward: jax.Array, s_next: jax.Array, terminal: jax.Array,
+                  bounds, key) -> tuple[QNet, LearnInfo]:
+    """``learn`` for double Q-learning: a fair coin picks net i; its target is r + gamma
+    Q_j(s', argmax_u Q_i(s', u)), j the other net (van Hasselt, 2010)."""
+    if key is None:
+        raise ValueError("qlearning.double needs a key for its coin (pass key)")
+    one = _single(config)
+    i = jax.random.bernoulli(key).astype(jnp.int32)
+    pick = lambda k: jax.tree.map(lambda leaf: leaf[k], net)  # noqa: E731
+    mine, other = pick(i), pick(1 - i)
+    q_next = q_values(ran_config, mine, one, s_next)
+    value = q_values(ran_config, other, one, s_next)[jnp.argmax(q_next)]
+    target = reward * config.reward_scale + jnp.where(terminal, 0.0, config.gamma * value)
+    target = shaped_target(one, target, lambda: q_values(ran_config, mine, one, s), action,
+                           bounds)
+    mine, info = _fit_sample(ran_config, one, mine, s, action, target)
+    return jax.tree.map(lambda leaf, new: leaf.at[i].set(new), net, mine), info
 
 
 def advance(ran_config: ran.RANConfig, config: QConfig, net: QNet) -> QNet:
     """Ticks the RAN decay schedules of eq. (11) once (``decay_unit="external"``); every net."""
+    if config.double:
+        return jax.vmap(lambda n: advance(ran_config, _single(config), n))(net)
     if config.approximator != "ran":
         return net
     if config.q_form == "per_action":
@@ -388,7 +472,12 @@ def net_stats(config: QConfig, net: QNet) -> NetStats:
     """Neurons, training examples (updates) and saturation, summed over the per-action nets.
 
     The MLP and the tiles have no neurons to count and never saturate: they report 0 and False.
+    A double Q-learner's counts are those of its two nets together.
     """
+    if config.double:
+        both = jax.vmap(lambda n: net_stats(_single(config), n))(net)
+        return NetStats(jnp.sum(both.neurons).astype(jnp.int32),
+                        jnp.sum(both.examples).astype(jnp.int32), jnp.any(both.saturated))
     if config.approximator != "ran":
         return NetStats(jnp.zeros((), jnp.int32), net.n_updates, jnp.zeros((), bool))
     if config.q_form == "joint":

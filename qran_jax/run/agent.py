@@ -22,11 +22,12 @@ import jax.numpy as jnp
 
 from qran_jax import tasks
 from qran_jax.learn import qlearning, ran
-from qran_jax.run.config import DISCRETE, Config, SupervisedConfig
+from qran_jax.run.config import DISCRETE, FALLBACK, Config, SupervisedConfig
 from qran_jax.tasks import protocol
 
 # fold_in tags that separate the random streams of one seed.
 TRAIN, DEMO, EVAL, POSES, FIRST_RESET, DEMO_RESET, Q_INIT = 0, 1, 2, 3, 4, 5, 6
+LEARN = 7  # folded into a training step's key: the learner's own randomness (double Q's coin)
 
 
 class Condition(NamedTuple):
@@ -143,15 +144,17 @@ def _log_episode(agent: Agent, done, success, stats: qlearning.NetStats,
 
 
 def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward: jax.Array,
-           obs_next: jax.Array, term: jax.Array, trunc: jax.Array):
-    """Steps 4-10 of Section III on the transition, then the external decay tick at its end.
+           obs_next: jax.Array, term: jax.Array, trunc: jax.Array, key: jax.Array):
+    """Steps 4-10 of Section III on the transition, then the external decay tick at its end
+    (``key``: double Q-learning's coin).
 
     Returns:
       (net, ``qlearning.LearnInfo``).
     """
     s_next = learner_state(c, obs_next)
     terminal = term | (trunc & (c.q.timeout == "terminal"))
-    net, linfo = qlearning.learn(c.ran, c.q, net, s, a, reward, s_next, terminal)
+    net, linfo = qlearning.learn(c.ran, c.q, net, s, a, reward, s_next, terminal,
+                                 return_bounds(c), key)
     if c.ran.decay_unit == "external":
         net = jax.lax.cond(term | trunc, lambda n: qlearning.advance(c.ran, c.q, n),
                            lambda n: n, net)
@@ -204,7 +207,8 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
     obs, env_state, reward, term, trunc, info = task.step(k_step, agent.env_state,
                                                           task.action(c.q.actions, a), c.env)
     done = term | trunc
-    net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc)
+    net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc,
+                        jax.random.fold_in(key, LEARN))
     health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
                                      return_bounds(c))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
@@ -275,11 +279,16 @@ def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) 
     """The task's action of evaluated controller ``which``: "qran" (greedy on Q), one of the
     task's priors (docking: "linear", "ran"; a rotational velocity in deg/s) or a prior's
     "<prior>_discrete" (its action mapped to the nearest of the action set: the behaviour
-    policy of eq. (3) with epsilon = 0)."""
+    policy of eq. (3) with epsilon = 0); "qran_fallback" (greedy on Q, but the behaviour
+    prior's action unless another's Q exceeds it by ``q.fallback_margin``)."""
     c = setup.cond
-    if which == "qran":
+    if which in ("qran", FALLBACK):
         q = qlearning.q_values(c.ran, net, c.q, learner_state(c, obs))
-        return task_of(c).action(c.q.actions, qlearning.greedy_action(q))
+        best = qlearning.greedy_action(q)
+        if which == FALLBACK:
+            p = _prior_action(c, prior_net, obs, q)
+            best = jnp.where(q[best] - q[p] > c.q.fallback_margin, best, p)
+        return task_of(c).action(c.q.actions, best)
     if which.endswith(DISCRETE):
         v = prior_action_value(c, prior_net, obs, which.removesuffix(DISCRETE))
         task = task_of(c)

@@ -40,7 +40,9 @@ from qran_jax.tasks.docking.profiles import DEFAULT_PROFILE
 # "<prior>_discrete": the prior's action mapped to the nearest of the action set, the behaviour
 # policy of eq. (3) without its random actions (issue 24)
 DISCRETE = "_discrete"
-CONTROLLERS = ("linear", "ran", "qran", "linear" + DISCRETE, "ran" + DISCRETE)
+# "qran_fallback": greedy on Q unless the prior's action is within qlearning.fallback_margin
+FALLBACK = "qran_fallback"
+CONTROLLERS = ("linear", "ran", "qran", "linear" + DISCRETE, "ran" + DISCRETE, FALLBACK)
 INT_RANGE = (-(2**31), 2**31 - 1)  # every integer field ends up in an int32 array or a shape
 # A sweep with at most this many conditions is checked combination by combination when loaded;
 # a larger one is checked by engine.build (which builds every condition before any JAX work).
@@ -64,7 +66,9 @@ class ExperimentConfig:
       controllers: controllers to evaluate: any of "linear" (eq. 15), "ran" (supervised RAN,
         Section V-B), "qran" (greedy on the learned Q, eq. 4), and "linear_discrete" /
         "ran_discrete": that prior's action mapped to the nearest of ``qlearning.actions``,
-        the behaviour policy of eq. (3) without its random actions.
+        the behaviour policy of eq. (3) without its random actions; "qran_fallback": greedy
+        Q-RAN that falls back on the behaviour prior's action unless another action's Q
+        exceeds it by ``qlearning.fallback_margin``.
       chunk_steps: agent steps per compiled training chunk (progress is printed between chunks).
       trajectory_seeds: seeds whose evaluation trajectories are saved (all seeds' outcomes are).
       start_capacity: the Q-RAN's padded buffers start training at this many slots and
@@ -304,7 +308,11 @@ def check_task(config: Config) -> None:
     if q.prior not in (*task.priors, "none"):
         raise ConfigError(f"[qlearning] prior = {q.prior!r} is not a prior of {named}; "
                           f"allowed: {', '.join((*task.priors, 'none'))}")
-    allowed = (*task.priors, *(p + DISCRETE for p in task.priors), "qran")
+    allowed = (*task.priors, *(p + DISCRETE for p in task.priors), "qran",
+               *((FALLBACK,) if task.priors else ()))
+    if FALLBACK in config.experiment.controllers and q.prior == "none":
+        raise ConfigError(f"[experiment] controllers: {FALLBACK!r} falls back on the prior; "
+                          f"allowed with qlearning.prior = {', '.join(task.priors)}")
     for name in config.experiment.controllers:
         if name not in allowed:
             raise ConfigError(f"[experiment] controllers: {name!r} is not a controller of "

@@ -20,7 +20,8 @@ from qran_jax.study.verdicts import combine
 # The controllers as the report names them.
 NAMES = {"linear": "linear", "ran": "RAN", "qran": "Q-RAN",
          "linear_discrete": "behaviour (linear discretized)",
-         "ran_discrete": "behaviour (RAN discretized)"}
+         "ran_discrete": "behaviour (RAN discretized)",
+         "qran_fallback": "Q-RAN falling back on the prior"}
 
 # The paper's numbers (10 trials per controller; "+-" read as the spread of the trials, as in
 # docs/calibration.md).

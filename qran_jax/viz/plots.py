@@ -178,10 +178,11 @@ FIGURES = ("learning", "neurons", "trajectories", "profiles", "policy", "sweep")
 FIG_BOOT = 500  # bootstrap resamples of the learning-curve bands
 CONTROLLER_STYLE = {"linear": ("tab:green", "-."), "ran": ("black", "--"),
                     "qran": ("tab:red", "-"), "linear_discrete": ("tab:olive", ":"),
-                    "ran_discrete": ("tab:gray", ":")}
+                    "ran_discrete": ("tab:gray", ":"), "qran_fallback": ("tab:purple", "-")}
 CONTROLLER_NAME = {"linear": "linear (eq. 15)", "ran": "RAN (supervised)", "qran": "Q-RAN",
                    "linear_discrete": "linear, discretized (behaviour)",
-                   "ran_discrete": "RAN, discretized (behaviour)"}
+                   "ran_discrete": "RAN, discretized (behaviour)",
+                   "qran_fallback": "Q-RAN falling back on the prior"}
 
 
 class PlotError(ValueError):
