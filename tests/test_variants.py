@@ -283,3 +283,48 @@ def test_the_fallback_needs_a_prior():
     with pytest.raises(C.ConfigError, match="'qran_fallback' falls back on the prior"):
         C.load(ROOT / "configs" / "quickstart.toml",
                ["qlearning.prior='none'", "experiment.controllers=['qran_fallback']"])
+
+
+def test_a_decision_period_learns_one_option_transition_with_gamma_to_the_k():
+    """K = 3: the first step decides, the next two hold; at the third the transition (s0, a,
+    r0 + g r1 + g^2 r2, s') is learned with g^3 in the target, and not before."""
+    from qran_jax.run import agent
+
+    cfg = C.load(ROOT / "configs" / "quickstart.toml", [
+        "qlearning.decision_period=3", "ran.growth='fixed_grid'", "ran.grid_per_dim=3",
+        "ran.capacity=32", "qlearning.q_form='per_action'"])
+    c = agent.condition_of(cfg)
+    net = _trained(c.q)
+    opt = agent.init_option(c)
+    s0, s_next = jnp.array([0.3, 0.6]), jnp.array([0.4, 0.5])
+    obs_next = jnp.array([10.0, (0.4 * 160) - 80, (0.5 * 120) - 60])  # learner state s_next
+    rewards, nets = [-0.001, -0.002, -0.004], []
+    for t, r in enumerate(rewards):
+        a, opt = agent.option_action(c, opt, jnp.int32(1 if t == 0 else 0), s0 + 0.1 * t)
+        assert int(a) == 1  # chosen at the decision, then held
+        new, info, opt = agent.option_learn(c, net, opt, jnp.float32(r), obs_next,
+                                            jnp.bool_(False), jnp.bool_(False), KEY)
+        nets.append(new)
+    np.testing.assert_array_equal(nets[0].weights, net.weights)  # nothing learned mid-option
+    np.testing.assert_array_equal(nets[1].weights, net.weights)
+    g = 0.99
+    q_next = np.asarray(qlearning.q_values(c.ran, net, c.q, s_next), np.float64)
+    expected = rewards[0] + g * rewards[1] + g**2 * rewards[2] + g**3 * q_next.max()
+    assert float(info.target) == pytest.approx(expected, abs=1e-6)
+    assert not np.array_equal(nets[2].weights, net.weights) and int(opt.left) == 0
+
+
+def test_greedy_evaluation_holds_its_choice_for_the_decision_period():
+    sets = ["experiment.train_episodes=3", "experiment.eval_poses=2", "experiment.seeds=1",
+            "experiment.chunk_steps=500", "experiment.trajectory_seeds=1", "env.t_max=200",
+            "env.sensing='ideal'", "ran.capacity=32", "qlearning.decision_period=5",
+            "experiment.controllers=['linear', 'qran']"]
+    res = engine.run(C.load(ROOT / "configs" / "quickstart.toml", sets), progress=False)
+    traj, mask = res.trajectories["qran"]
+    v = traj[0, 0, ..., res.traj_fields.index("v_rot_deg_s")]
+    for pose in range(v.shape[0]):
+        n = int(mask[0, 0, pose].sum())
+        blocks = v[pose, :n - n % 5].reshape(-1, 5)
+        assert (blocks == blocks[:, :1]).all()  # constant within each block of 5 steps
+    lin = res.trajectories["linear"][0][0, 0, ..., res.traj_fields.index("v_rot_deg_s")]
+    assert not (lin[:, :20].reshape(-1, 5) == lin[:, :20].reshape(-1, 5)[:, :1]).all()

@@ -89,6 +89,11 @@ class QConfig:
       double: beyond the paper: double Q-learning (van Hasselt, 2010): two networks, a fair
         coin picks the one a transition updates, its target is the other's value of its own
         greedy action at s'; both act through their mean. False is the paper.
+      decision_period: beyond the paper: K, steps each chosen action is held (the semi-MDP
+        reading: an option "hold a for K steps"); its transition is learned from the decision
+        state with the discounted reward sum of its steps and gamma^k in the target (k steps
+        taken, fewer if the episode ends), and the greedy controllers hold their choice K
+        steps too. 1 is the paper (static).
       fallback_margin: the margin of the evaluated controller "qran_fallback" (a conservative
         greedy that falls back on the prior: the prior's action unless another action's Q
         exceeds the prior action's by more than this), in units of Q.
@@ -116,6 +121,7 @@ class QConfig:
     advantage: float = 0.0
     clip_targets: bool = False
     double: bool = False
+    decision_period: int = 1
     fallback_margin: float = 0.01
 
     def __post_init__(self) -> None:
@@ -147,6 +153,7 @@ class QConfig:
         check_range(own, "tile_lr", self.tile_lr, 0.0, 2.0, lo_open=True)
         check_range(own, "advantage", self.advantage, 0.0, 1.0)
         check_range(own, "fallback_margin", self.fallback_margin, 0.0, 1e6)
+        check_int(own, "decision_period", self.decision_period, 1, 1000)
 
 
 jax.tree_util.register_dataclass(
@@ -155,7 +162,7 @@ jax.tree_util.register_dataclass(
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
                  "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
                  "tile_tilings", "tile_per_dim", "tile_hash", "advantage", "clip_targets",
-                 "double"],
+                 "double", "decision_period"],
 )
 
 
@@ -391,6 +398,7 @@ def learn(
     terminal: jax.Array,
     bounds: tuple[jax.Array, jax.Array] | None = None,
     key: jax.Array | None = None,
+    discount: jax.Array | None = None,
 ) -> tuple[QNet, LearnInfo]:
     """Steps 4-10 of Section III for one transition (s, a, r, s').
 
@@ -407,12 +415,15 @@ def learn(
       terminal: s' is a goal or failure state (or a time-out with ``timeout="terminal"``).
       bounds: (lo, hi) of ``return_bounds``, for ``clip_targets``.
       key: the coin of double Q-learning (``double``; unused otherwise).
+      discount: the target's discount of Q(s', .), gamma by default (gamma^k for an option of
+        k steps, ``decision_period``).
     """
+    discount = config.gamma if discount is None else discount
     if config.double:
         return _learn_double(ran_config, config, net, s, action, reward, s_next, terminal,
-                             bounds, key)
+                             bounds, key, discount)
     reward = reward * config.reward_scale
-    target = td_target(reward, q_values(ran_config, net, config, s_next), config.gamma, terminal)
+    target = td_target(reward, q_values(ran_config, net, config, s_next), discount, terminal)
     target = shaped_target(config, target, lambda: q_values(ran_config, net, config, s), action,
                            bounds)
     return _fit_sample(ran_config, config, net, s, action, target)
@@ -439,7 +450,7 @@ def shaped_target(config: QConfig, target: jax.Array, q_s: Callable[[], jax.Arra
 
 def _learn_double(ran_config: ran.RANConfig, config: QConfig, net: QNet, s: jax.Array,
                   action: jax.Array, reward: jax.Array, s_next: jax.Array, terminal: jax.Array,
-                  bounds, key) -> tuple[QNet, LearnInfo]:
+                  bounds, key, discount) -> tuple[QNet, LearnInfo]:
     """``learn`` for double Q-learning: a fair coin picks net i; its target is r + gamma
     Q_j(s', argmax_u Q_i(s', u)), j the other net (van Hasselt, 2010)."""
     if key is None:
@@ -450,7 +461,7 @@ def _learn_double(ran_config: ran.RANConfig, config: QConfig, net: QNet, s: jax.
     mine, other = pick(i), pick(1 - i)
     q_next = q_values(ran_config, mine, one, s_next)
     value = q_values(ran_config, other, one, s_next)[jnp.argmax(q_next)]
-    target = reward * config.reward_scale + jnp.where(terminal, 0.0, config.gamma * value)
+    target = reward * config.reward_scale + jnp.where(terminal, 0.0, discount * value)
     target = shaped_target(one, target, lambda: q_values(ran_config, mine, one, s), action,
                            bounds)
     mine, info = _fit_sample(ran_config, one, mine, s, action, target)

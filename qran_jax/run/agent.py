@@ -68,11 +68,64 @@ class EpisodeLog(NamedTuple):
     diverged: jax.Array
 
 
+class Option(NamedTuple):
+    """The action held under a decision period K (``QConfig.decision_period``, the semi-MDP).
+
+    With K = 1 (the paper) it is carried and never read.
+    """
+
+    held: jax.Array  # int32 index of the action being held
+    left: jax.Array  # int32 steps it is still to be held; 0: the next step decides
+    s0: jax.Array  # [m] the learner's state at the decision
+    ret: jax.Array  # the reward since the decision, sum_i gamma^i r_i
+    k: jax.Array  # int32 steps since the decision
+
+
+def init_option(cond: Condition) -> Option:
+    """No action held: the first step decides."""
+    zero = jnp.zeros((), jnp.int32)
+    return Option(zero, zero, jnp.zeros((state_dim(cond),), jnp.result_type(float)),
+                  jnp.zeros((), jnp.result_type(float)), zero)
+
+
+def option_action(c: Condition, opt: Option, a_new: jax.Array, s: jax.Array
+                  ) -> tuple[jax.Array, Option]:
+    """The action of this step under the decision period: the behaviour policy's new choice
+    ``a_new`` at a decision (then held K steps from state ``s``), else the held one."""
+    decide = opt.left <= 0
+    pick = lambda new, old: jnp.where(decide, new, old)  # noqa: E731
+    held = pick(a_new, opt.held)
+    return held, Option(held, pick(c.q.decision_period, opt.left),
+                        pick(s.astype(opt.s0.dtype), opt.s0), pick(0.0, opt.ret).astype(
+                            opt.ret.dtype), pick(0, opt.k))
+
+
+def option_learn(c: Condition, net: qlearning.QNet, opt: Option, reward: jax.Array,
+                 obs_next: jax.Array, term: jax.Array, trunc: jax.Array, key: jax.Array):
+    """One step of a held action: its reward added (discounted), and at the option's end (K
+    steps, or the episode's) the transition (s0, a, sum gamma^i r_i, s') learned with gamma^k.
+
+    Returns:
+      (net, ``qlearning.LearnInfo`` (zero error and no insertion between decisions), option).
+    """
+    ret = opt.ret + c.q.gamma ** opt.k * reward
+    k, left = opt.k + 1, opt.left - 1
+    end = (left <= 0) | term | trunc
+    learned, linfo = _learn(c, net, opt.s0, opt.held, ret, obs_next, term, trunc, key,
+                            c.q.gamma ** k)
+    net = jax.tree.map(lambda new, old: jnp.where(end, new, old), learned, net)
+    linfo = linfo._replace(td_error=jnp.where(end, linfo.td_error, 0.0),
+                           inserted=end & linfo.inserted, refused=end & linfo.refused)
+    return net, linfo, Option(opt.held, jnp.where(end, 0, left), opt.s0, ret.astype(
+        opt.ret.dtype), k)
+
+
 class Agent(NamedTuple):
     """The carried state of one learner during training.
 
     ``net`` is the Q-network (``qlearning.QNet``: a RAN, per-action RANs or an MLP); ``health``
-    counts what the health measures need (``qlearning.HealthLog``; it changes no other number).
+    counts what the health measures need (``qlearning.HealthLog``; it changes no other number);
+    ``option`` is the action held under a decision period (``Option``).
     """
 
     env_state: Any
@@ -86,6 +139,7 @@ class Agent(NamedTuple):
     diverged: jax.Array
     log: EpisodeLog
     health: qlearning.HealthLog
+    option: Option
 
 
 def task_of(cond: Condition) -> protocol.Task:
@@ -144,9 +198,10 @@ def _log_episode(agent: Agent, done, success, stats: qlearning.NetStats,
 
 
 def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward: jax.Array,
-           obs_next: jax.Array, term: jax.Array, trunc: jax.Array, key: jax.Array):
+           obs_next: jax.Array, term: jax.Array, trunc: jax.Array, key: jax.Array,
+           discount: jax.Array | None = None):
     """Steps 4-10 of Section III on the transition, then the external decay tick at its end
-    (``key``: double Q-learning's coin).
+    (``key``: double Q-learning's coin; ``discount``: gamma^k of an option, gamma if None).
 
     Returns:
       (net, ``qlearning.LearnInfo``).
@@ -154,7 +209,7 @@ def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward
     s_next = learner_state(c, obs_next)
     terminal = term | (trunc & (c.q.timeout == "terminal"))
     net, linfo = qlearning.learn(c.ran, c.q, net, s, a, reward, s_next, terminal,
-                                 return_bounds(c), key)
+                                 return_bounds(c), key, discount)
     if c.ran.decay_unit == "external":
         net = jax.lax.cond(term | trunc, lambda n: qlearning.advance(c.ran, c.q, n),
                            lambda n: n, net)
@@ -203,12 +258,19 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
     a = qlearning.behaviour_action(
         k_act, _prior_action(c, agent.prior_net, agent.obs, q), eps, len(c.q.actions)
     )
+    option = agent.option
+    if c.q.decision_period > 1:
+        a, option = option_action(c, option, a, s)
     k_step, k_reset = protocol.split_step_key(k_env)
     obs, env_state, reward, term, trunc, info = task.step(k_step, agent.env_state,
                                                           task.action(c.q.actions, a), c.env)
     done = term | trunc
-    net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc,
-                        jax.random.fold_in(key, LEARN))
+    k_learn = jax.random.fold_in(key, LEARN)
+    if c.q.decision_period > 1:
+        net, linfo, option = option_learn(c, agent.net, option, reward, obs, term, trunc,
+                                          k_learn)
+    else:
+        net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc, k_learn)
     health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
                                      return_bounds(c))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
@@ -220,7 +282,7 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
         diverged=diverged,
         log=_log_episode(agent._replace(ep_return=ep_return, diverged=diverged), done,
                          info["goal"], qlearning.net_stats(c.q, net), n_episodes),
-        health=health,
+        health=health, option=option,
     )
     active = agent.episode < n_episodes
     # A frozen agent's episode index is out of range, so its log write was dropped already:
@@ -264,6 +326,7 @@ def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
         steps=jnp.zeros((), jnp.int32), episode=jnp.zeros((), jnp.int32),
         ep_return=jnp.zeros((), jnp.result_type(float)), ep_steps=jnp.zeros((), jnp.int32),
         diverged=jnp.zeros((), bool), log=log, health=qlearning.init_health(),
+        option=init_option(c),
     )
 
 
@@ -297,13 +360,16 @@ def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) 
 
 
 class EvalCarry(NamedTuple):
-    """One evaluation episode in progress."""
+    """One evaluation episode in progress (``held``, ``left``: the greedy controllers' action
+    held under a decision period, and for how many more steps)."""
 
     obs: jax.Array
     state: Any
     done: jax.Array
     out: Outcome
     noise_key: jax.Array
+    held: jax.Array
+    left: jax.Array
 
 
 def eval_start(setup: Setup, pose_id: jax.Array) -> EvalCarry:
@@ -313,7 +379,8 @@ def eval_start(setup: Setup, pose_id: jax.Array) -> EvalCarry:
     obs, state = task_of(setup.cond).reset(pose_key, setup.cond.env)
     zero = jnp.zeros((), jnp.int32)
     return EvalCarry(obs, state, jnp.zeros((), bool), Outcome(jnp.zeros((), bool), zero, zero),
-                     jax.random.fold_in(jax.random.fold_in(setup.key, EVAL), pose_id))
+                     jax.random.fold_in(jax.random.fold_in(setup.key, EVAL), pose_id),
+                     jnp.zeros((), jnp.result_type(float)), zero)
 
 
 def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
@@ -321,16 +388,24 @@ def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
     """Step ``t`` of an evaluation episode under controller ``names[index]``.
 
     ``index`` is traced, so one compiled program evaluates every controller; an episode that
-    has ended keeps its state.
+    has ended keeps its state. Under a decision period K > 1 the Q-based controllers ("qran",
+    "qran_fallback") hold each choice K steps, as the learner did.
 
     Returns:
       (carry, row): the task's trajectory row after the step (``Task.trajectory_fields``;
       docking: mm, mm, deg, deg, deg, deg/s).
     """
-    obs, state, done, out, noise_key = carry
+    obs, state, done, out, noise_key, held, left = carry
     task = task_of(setup.cond)
     v = jax.lax.switch(index, [functools.partial(controller_action, which=n) for n in names],
                        setup, net, prior_net, obs)
+    period = setup.cond.q.decision_period
+    if period > 1:
+        holds = jnp.asarray([n in ("qran", FALLBACK) for n in names])[index]
+        keep_held = holds & (left > 0)
+        v = jnp.where(keep_held, held.astype(v.dtype), v)
+        held = v.astype(held.dtype)
+        left = jnp.where(holds, jnp.where(keep_held, left - 1, period - 1), 0)
     obs2, state2, _, term, trunc, info = task.step(jax.random.fold_in(noise_key, t), state, v,
                                                    setup.cond.env)
     row = task.trajectory_row(info, obs2, v)
@@ -339,4 +414,4 @@ def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
                   jnp.where(live & (term | trunc), info["failure_reason"], out.failure))
     keep = lambda new, old: jnp.where(live, new, old)  # noqa: E731
     return EvalCarry(keep(obs2, obs), jax.tree.map(keep, state2, state), done | term | trunc,
-                     out, noise_key), row
+                     out, noise_key, held, left), row
