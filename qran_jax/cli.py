@@ -427,16 +427,19 @@ def _parser() -> argparse.ArgumentParser:
                      help="simulation profile for every claim (default: the configs', paper)")
     rep.add_argument("--only", metavar="CLAIM[,CLAIM]",
                      help="run only these claims (online-2m, no-bootstrap, layered-4m, "
-                     "action-set, basis), studies (readings, sensitivity, variants; studies: "
-                     "all three; docs/studies.md) or positive controls (mountaincar, cartpole; "
-                     "controls: both; docs/controls.md); studies and controls are not run by "
-                     "default; the report still lists every claim")
+                     "action-set, basis), studies (readings, sensitivity, variants, "
+                     "action-gap; studies: all four; docs/studies.md) or positive controls "
+                     "(mountaincar, cartpole; controls: both; docs/controls.md); studies and "
+                     "controls are not run by default; the report still lists every claim")
     rep.add_argument("--root-seed", type=int, help="experiment.root_seed for every claim")
     rep.add_argument("--out", required=True, metavar="DIR", help="output directory")
     rep.add_argument("--force", action="store_true",
                      help="rerun into an existing DIR (replacing the selected claims' runs)")
     rep.add_argument("--report-only", action="store_true",
                      help="only redraw REPORT.md and the figures from DIR/runs")
+    rep.add_argument("--headroom-poses", type=int, default=32, metavar="N",
+                     help="start poses of the rollout improvement that --only action-gap runs "
+                     "beside its parts (default 32; docs/probes.md)")
     rep.add_argument("--strict", action="store_true",
                      help="exit 3 if a study or control part's Q-values became non-finite "
                      "(default: the report's health column says so and the exit is 0; a claim's "

@@ -635,6 +635,52 @@ def study_figure(res: studies_mod.StudyResult, fig_dir: Path) -> str:
     return f"{fig_dir.name}/{path.name}"
 
 
+HEADROOM_STUDY = "action-gap"  # the study whose report rows include the rollout improvement
+HEADROOM_PERIODS = (1, 10)
+
+
+def run_headroom(experiments: Sequence[Experiment], runs_dir: Path, poses: int,
+                 stream=sys.stderr) -> None:
+    """The rollout improvement over the behaviour policy (``study.headroom``) on the base of
+    the ``HEADROOM_STUDY`` study, if it is among ``experiments``: one ``improve.json`` per
+    decision period into ``runs_dir/<study>-headroom-h<H>``."""
+    import jax
+
+    from qran_jax.study import headroom
+
+    base = next((e for e in experiments if e.study and e.study["study"] == HEADROOM_STUDY
+                 and e.study["part"] == "faithful"), None)
+    if base is None:
+        return
+    cfg = base.config
+    for h in HEADROOM_PERIODS:
+        t0 = time.perf_counter()
+        improved, behaviour = jax.block_until_ready(headroom.headroom(
+            cfg.env, cfg.controller, cfg.qlearning.actions, cfg.qlearning.gamma,
+            jax.random.key(cfg.experiment.root_seed), poses, period=h))
+        summary = headroom.summarize(improved, behaviour)
+        name = f"{HEADROOM_STUDY}-headroom-h{h}"
+        doc = {"run": name, "decision_period": h, "poses": poses, **summary,
+               "wall_s": time.perf_counter() - t0, "config": cfg.to_dict()}
+        (runs_dir / name).mkdir(parents=True, exist_ok=True)
+        _write_atomic(runs_dir / name / "improve.json", json.dumps(doc, indent=2, default=float))
+        print(f"[headroom] H = {h}, {poses} poses: improved "
+              f"{summary['improved']['rate']['rate']:.3f} in "
+              f"{summary['improved']['steps']['mean']:.0f} steps, behaviour "
+              f"{summary['base']['rate']['rate']:.3f} in {summary['base']['steps']['mean']:.0f}"
+              f" ({_fmt_s(doc['wall_s'])})", file=stream, flush=True)
+
+
+def headroom_docs(runs_dir: Path) -> list[dict[str, Any]]:
+    """The ``improve.json`` documents ``run_headroom`` wrote, by decision period."""
+    out = []
+    for h in HEADROOM_PERIODS:
+        path = runs_dir / f"{HEADROOM_STUDY}-headroom-h{h}" / "improve.json"
+        if path.is_file():
+            out.append(json.loads(path.read_text()))
+    return out
+
+
 def control_figures(res: controls_mod.ControlResult, fig_dir: Path) -> list[str]:
     """A control's figures: learning curves of Table I, the chosen cell and the baselines, and
     every cell's greedy success; their paths as REPORT.md links them."""
@@ -695,6 +741,8 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
             if not runs_of:
                 continue
             res = studies_mod.analyze_study(study, runs_of, dyn if both else "")
+            if study == HEADROOM_STUDY:
+                res.headroom = headroom_docs(runs_dir)
             if res.cells:
                 res.figures = [study_figure(res, fig_dir)]
                 n_fig += 1
@@ -781,6 +829,7 @@ def main(args: argparse.Namespace) -> int:
               f"({', '.join(e.name for e in experiments)}) on {jax.devices()[0].device_kind}, "
               f"compilation cache {cache or 'off'}", file=sys.stderr, flush=True)
         diverged = run_all(experiments, out / "runs", profile_label, args.verbose)
+        run_headroom(experiments, out / "runs", args.headroom_poses)
     if jax.process_index() != 0:
         return 0
     provenance = {

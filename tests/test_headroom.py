@@ -53,3 +53,20 @@ def test_with_one_action_twice_the_rollouts_tie_and_nothing_departs():
     np.testing.assert_array_equal(np.nanmax(np.asarray(imp.gaps)), 0.0)
     with pytest.raises(ValueError, match="period = 0: must be at least 1"):
         headroom.headroom(env, ControllerParams(), (8.0, -8.0), 0.99, KEY, 3, period=0)
+
+
+def test_the_poses_are_the_engines_shared_evaluation_poses():
+    """With the root key of a run, pose i is that run's evaluation pose i: on a deterministic
+    task the behaviour policy's episodes here are the run's linear_discrete ones, step for step."""
+    from qran_jax.run import config as C
+    from qran_jax.run import engine
+
+    cfg = C.from_dict({"experiment": {"seeds": 1, "eval_poses": 3, "root_seed": 5,
+                                      "controllers": ["linear_discrete"], "train_episodes": 0},
+                       "env": {"sensing": "ideal", "start_distance_m": 0.8, "t_max": 300}})
+    _, base = headroom.headroom(cfg.env, cfg.controller, cfg.qlearning.actions, 0.99,
+                                jax.random.key(5), 3)
+    res = engine.run(cfg, progress=False)
+    np.testing.assert_array_equal(res.eval["linear_discrete"].steps[0, 0], base.steps)
+    np.testing.assert_array_equal(res.eval["linear_discrete"].success[0, 0], base.goal)
+    assert len(set(np.asarray(base.steps).tolist())) > 1  # three different starts

@@ -11,8 +11,11 @@ and action set reaches after one improvement step on pi's values; with H = 1 it 
 rollout policy.
 
 pi' and pi run from the same start poses with the same noise keys for their own steps, so their
-success and steps are compared pairwise. Everything is one ``jit``, vmapped over poses, and
-over actions and rollouts inside each decision.
+success and steps are compared pairwise. The start poses are the engine's shared evaluation
+poses of the root key (``agent.POSES``): with ``key = jax.random.key(experiment.root_seed)`` pose
+i is a run's evaluation pose i, so the first ``eval_poses`` are those every learner of that
+config was evaluated from (their image noise differs: each seed has its own). Everything is
+one ``jit``, vmapped over poses, and over actions and rollouts inside each decision.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import numpy as np
 
 from qran_jax.base.stats import rate_diff, rate_stats, steps_diff, steps_stats
 from qran_jax.run import cpu_tuning
+from qran_jax.run.agent import POSES
 from qran_jax.study import value_probe
 from qran_jax.tasks import docking
 from qran_jax.tasks.docking import EnvParams, EnvState
@@ -120,7 +124,8 @@ def _headroom(env_params: EnvParams, controller_params: ControllerParams,
               period: int, rollouts: int) -> tuple[Episode, Episode]:
     """The compiled comparison (see ``headroom``)."""
     def pose(i: jax.Array) -> tuple[Episode, Episode]:
-        pose_key, noise_key = value_probe.trajectory_keys(key, i)
+        pose_key = jax.random.fold_in(jax.random.fold_in(key, POSES), i)
+        _, noise_key = value_probe.trajectory_keys(key, i)
         rollout_key = jax.random.fold_in(jax.random.fold_in(key, ROLLOUT), i)
         return (improved_episode(pose_key, noise_key, rollout_key, env_params,
                                  controller_params, actions, gamma, period, rollouts),
@@ -138,7 +143,8 @@ def headroom(env_params: EnvParams, controller_params: ControllerParams,
       env_params, controller_params: the task and eq. (15)'s gains.
       actions: the discrete action set, deg/s.
       gamma: the discount of the rollouts' returns (``qlearning.gamma``).
-      key: every random stream (poses and noise as ``value_probe``'s, rollouts apart).
+      key: the root key: the poses are the engine's shared ones of it, the noise
+        ``value_probe``'s, the rollouts their own stream.
       n_poses: P start poses.
       period: H, steps between decisions (each decision's action is held H steps).
       rollouts: R rollouts per action and decision (their mean return decides).

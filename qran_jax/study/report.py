@@ -108,27 +108,50 @@ def _health_cell(h: Mapping[str, float]) -> str:
     return f"{fmt(h['any'], '.2f')}" + (f" ({flags})" if flags else "")
 
 
+def _ref_row(name: str, where: str, ref: Mapping[str, Any], n_extra: int) -> str:
+    """A reference controller's row of a study table (rate and steps; no learner columns)."""
+    r, st = ref["rate"], ref["steps"]
+    return _row(name, where, f"{fmt(r['rate'])} {fmt_ci(r['ci'])} ({r['k']}/{r['n']})",
+                f"{fmt(st['mean'], '.1f')} {fmt_ci(st['ci'], '.1f')}" if st["n"] else "-",
+                "-", "-", *(["-"] * n_extra))
+
+
 def study_table(res: StudyResult) -> str:
-    """One row per cell: departures, greedy Q-RAN's success and steps, neurons, health."""
-    lines = ["| cell | departures from the faithful default | Q-RAN success [95% CI] | steps "
-             "[95% CI] | neurons [95% CI] | seeds flagged (health) |",
-             "|---|---|---|---|---|---|"]
+    """One row per cell: departures, greedy Q-RAN's success and steps, neurons, health; where
+    the study has them, the behaviour policy and the rollout-improved policy as reference rows,
+    and per cell the Q-RAN that falls back on the prior and the agreement with the behaviour
+    policy."""
+    extra = any(c.fallback for c in res.cells) or res.behaviour is not None
+    head = ("| cell | departures from the faithful default | Q-RAN success [95% CI] | steps "
+            "[95% CI] | neurons [95% CI] | seeds flagged (health) |")
+    if extra:
+        head += " falling back on the prior: success; steps | agrees with the behaviour policy |"
+    lines = [head, "|" + "---|" * (8 if extra else 6)]
+    n_extra = 2 if extra else 0
     if res.linear is not None:
-        r, s = res.linear["rate"], res.linear["steps"]
-        lines.append(_row(
-            "linear controller (eq. 15)", f"- (`runs/{res.linear_run}`)",
-            f"{fmt(r['rate'])} {fmt_ci(r['ci'])} ({r['k']}/{r['n']})",
-            f"{fmt(s['mean'], '.1f')} {fmt_ci(s['ci'], '.1f')}" if s["n"] else "-", "-",
-            "-"))
+        lines.append(_ref_row("linear controller (eq. 15)", f"- (`runs/{res.linear_run}`)",
+                              res.linear, n_extra))
+    if res.behaviour is not None:
+        lines.append(_ref_row("behaviour policy (linear discretized)",
+                              f"- (`runs/{res.behaviour['run']}`)", res.behaviour, n_extra))
+    for h in res.headroom:
+        lines.append(_ref_row(f"rollout-improved behaviour policy, H = {h['decision_period']}",
+                              f"- ({h['poses']} poses, `runs/{h['run']}`)", h["improved"],
+                              n_extra))
     for c in res.cells:
         health = _health_cell(c.health)
         neurons = (f"{fmt(c.neurons.get('mean'), '.1f')} {fmt_ci(c.neurons['ci'], '.1f')}"
                    if c.neurons else "-")
-        lines.append(_row(
-            c.name, f"{len(c.departures)}: {departures_text(c.departures)}",
-            f"{fmt(c.rate['rate'])} {fmt_ci(c.rate['ci'])} ({c.rate['k']}/{c.rate['n']})",
-            f"{fmt(c.steps['mean'], '.1f')} {fmt_ci(c.steps['ci'], '.1f')}" if c.steps["n"]
-            else "-", neurons, health))
+        cols = [c.name, f"{len(c.departures)}: {departures_text(c.departures)}",
+                f"{fmt(c.rate['rate'])} {fmt_ci(c.rate['ci'])} ({c.rate['k']}/{c.rate['n']})",
+                f"{fmt(c.steps['mean'], '.1f')} {fmt_ci(c.steps['ci'], '.1f')}" if c.steps["n"]
+                else "-", neurons, health]
+        if extra:
+            fb = c.fallback
+            cols += [f"{fmt(fb['rate']['rate'])} {fmt_ci(fb['rate']['ci'])}; "
+                     f"{fmt(fb['steps']['mean'], '.1f')}" if fb else "-",
+                     fmt(c.agreement, ".2f")]
+        lines.append(_row(*cols))
     return "\n".join(lines)
 
 

@@ -68,6 +68,13 @@ STUDIES: tuple[StudySpec, ...] = (
               "Per-action nets, P_hat in the state, bounded or fixed centres and scaled rewards "
               "one at a time and all together, and the fixed-grid and MLP baselines, on claim "
               "1's run.", False),
+    StudySpec("action-gap", "The behaviour policy and the variants for a small action gap",
+              "The behaviour policy (the linear prior discretized to the action set) evaluated "
+              "beside greedy Q-RAN and the Q-RAN that falls back on the prior, under the "
+              "variants that target a small action gap (advantage learning, clipped targets, "
+              "double Q-learning, a decision period) alone and with the controls' fix, and the "
+              "rollout improvement over the behaviour policy as the upper reference, on claim "
+              "1's run.", False),
 )
 STUDY_IDS = tuple(s.id for s in STUDIES)
 STUDY_BY_ID = {s.id: s for s in STUDIES}
@@ -153,6 +160,8 @@ class StudyCell:
     steps_array: np.ndarray | None = dataclasses.field(default=None, repr=False)
     reference: dict[str, Any] = dataclasses.field(default_factory=dict, repr=False)
     saturated: float = math.nan  # share of seeds whose net refused an insertion at capacity
+    fallback: dict[str, Any] = dataclasses.field(default_factory=dict)  # qran_fallback's rate
+    agreement: float = math.nan  # greedy = behaviour action, share of visited states
 
     @property
     def n_departures(self) -> int:
@@ -170,7 +179,8 @@ class StudyCell:
                 "departures": self.departures, "kinds": {k: departure_kind(k)
                                                          for k in self.departures},
                 "rate": self.rate, "steps": self.steps, "neurons": self.neurons,
-                "health": self.health, "saturated": self.saturated}
+                "health": self.health, "saturated": self.saturated,
+                "fallback": self.fallback, "agreement": self.agreement}
 
 
 def _health_shares(run: RunData, c: int) -> dict[str, float]:
@@ -208,8 +218,25 @@ def study_cells(run: RunData) -> list[StudyCell]:
             meta.get("about", ""), departures(run.config, c, reference),
             rate_stats(success), steps_stats(success, steps),
             mean_stats(neurons[:, -1].astype(float)) if neurons.shape[1] else {},
-            _health_shares(run, c), success, steps, reference, saturated))
+            _health_shares(run, c), success, steps, reference, saturated,
+            _fallback(run, c), _agreement(run, c)))
     return cells
+
+
+def _fallback(run: RunData, c: int) -> dict[str, Any]:
+    """Success and steps of "qran_fallback" in condition ``c``, if the run evaluated it."""
+    if "qran_fallback" not in run.controllers:
+        return {}
+    s, t, _ = run.eval("qran_fallback", c)
+    return {"rate": rate_stats(s), "steps": steps_stats(s, t)}
+
+
+def _agreement(run: RunData, c: int) -> float:
+    """Mean over the trajectory seeds of the share of visited states where greedy Q-RAN's
+    action is the behaviour policy's (``policy_agreement``); NaN where undefined."""
+    a = np.asarray(run.arrays.get("policy_agreement", np.zeros((c + 1, 0))), float)
+    a = a[c][np.isfinite(a[c])] if a.shape[0] > c else np.zeros(0)
+    return float(a.mean()) if a.size else math.nan
 
 
 @dataclasses.dataclass
@@ -222,6 +249,8 @@ class StudyResult:
     cells: list[StudyCell] = dataclasses.field(default_factory=list)
     linear: dict[str, Any] | None = None  # rate and steps of the linear controller
     linear_run: str | None = None
+    behaviour: dict[str, Any] | None = None  # rate and steps of the behaviour policy
+    headroom: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # improve.json
     notes: list[str] = dataclasses.field(default_factory=list)
     figures: list[str] = dataclasses.field(default_factory=list)
     seeds: int = 0
@@ -232,6 +261,7 @@ class StudyResult:
     def to_dict(self) -> dict[str, Any]:
         return {"study": self.spec.id, "dynamics": self.dynamics, "runs": self.runs,
                 "cells": [c.to_dict() for c in self.cells], "linear": self.linear,
+                "behaviour": self.behaviour, "headroom": self.headroom,
                 "linear_run": self.linear_run, "notes": self.notes, "figures": self.figures,
                 "seeds": self.seeds, "poses": self.poses}
 
@@ -248,6 +278,9 @@ def analyze_study(study_id: str, runs: Sequence[RunData], dynamics: str = "") ->
             res.linear = {"rate": rate_stats(s), "steps": steps_stats(s, t)}
             res.linear_run = run.name
             res._linear_arrays = (s, t)
+        if res.behaviour is None and "linear_discrete" in run.controllers:
+            s, t, _ = run.eval("linear_discrete", 0)
+            res.behaviour = {"rate": rate_stats(s), "steps": steps_stats(s, t), "run": run.name}
     if runs:
         a = runs[0].arrays["eval_qran_success"] if "qran" in runs[0].controllers else None
         res.seeds = runs[0].seeds
