@@ -438,8 +438,9 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--report-only", action="store_true",
                      help="only redraw REPORT.md and the figures from DIR/runs")
     rep.add_argument("--headroom-poses", type=int, default=32, metavar="N",
-                     help="start poses of the rollout improvement that --only action-gap runs "
-                     "beside its parts (default 32; docs/probes.md)")
+                     help="start poses of the rollout improvement over the behaviour policy "
+                     "(docs/probes.md, 'Headroom'), run beside claims online-2m and layered-4m "
+                     "(both profiles) and the action-gap study (default 32; 0: none)")
     rep.add_argument("--strict", action="store_true",
                      help="exit 3 if a study or control part's Q-values became non-finite "
                      "(default: the report's health column says so and the exit is 0; a claim's "

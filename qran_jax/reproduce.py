@@ -418,6 +418,12 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
     diverged = []
     for i, exp in enumerate(experiments, 1):
         res, timing = run_experiment(exp, verbose)
+        if jax.default_backend() == "cpu":
+            # XLA:CPU's JIT code of every compiled program stays mapped while the program is
+            # cached: a 31-part study in one process died at part 29 ("LLVM compilation error:
+            # Cannot allocate memory", then a segfault) with vm.max_map_count at 65530. The
+            # persistent compilation cache brings back any program needed again.
+            jax.clear_caches()
         cfg = exp.config.to_dict()
         meta = {
             "claim": exp.claim, "dynamics": exp.dynamics, "run": exp.name,
@@ -637,48 +643,64 @@ def study_figure(res: studies_mod.StudyResult, fig_dir: Path) -> str:
 
 HEADROOM_STUDY = "action-gap"  # the study whose report rows include the rollout improvement
 HEADROOM_PERIODS = (1, 10)
+# The claims whose start distance and prior the headroom table covers, on both profiles.
+HEADROOM_CLAIMS = ("online-2m", "layered-4m")
+HEADROOM_PROFILES = ("plain", "paper")
 
 
-def run_headroom(experiments: Sequence[Experiment], runs_dir: Path, poses: int,
+def headroom_targets(experiments: Sequence[Experiment], config_dir: Path = CONFIG_DIR
+                     ) -> list[tuple[str, Any]]:
+    """(label, config) of every rollout improvement to run: each of ``HEADROOM_CLAIMS`` among
+    the experiments on each of ``HEADROOM_PROFILES`` (its config with that profile), and the
+    ``HEADROOM_STUDY`` study's base if it runs."""
+    from qran_jax.run import config as cfg_mod
+
+    out = []
+    for e in experiments:
+        if e.study is None and e.claim in HEADROOM_CLAIMS:
+            base = [o for o in e.overrides if not o.startswith("env.profile=")]
+            for profile in HEADROOM_PROFILES:
+                cfg = cfg_mod.load(Path(config_dir) / f"{e.claim}.toml",
+                                   [*base, f"env.profile={profile}"])
+                out.append((f"{e.name}-{profile}", cfg))
+        elif e.study and e.study["study"] == HEADROOM_STUDY and e.study["part"] == "faithful":
+            out.append((HEADROOM_STUDY, e.config))
+    return out
+
+
+def run_headroom(targets: Sequence[tuple[str, Any]], runs_dir: Path, poses: int,
                  stream=sys.stderr) -> None:
-    """The rollout improvement over the behaviour policy (``study.headroom``) on the base of
-    the ``HEADROOM_STUDY`` study, if it is among ``experiments``: one ``improve.json`` per
-    decision period into ``runs_dir/<study>-headroom-h<H>``."""
+    """The rollout improvement over the behaviour policy (``study.headroom``) of each target,
+    for each of ``HEADROOM_PERIODS``: ``runs_dir/headroom-<label>-h<H>/improve.json``."""
     import jax
 
     from qran_jax.study import headroom
 
-    base = next((e for e in experiments if e.study and e.study["study"] == HEADROOM_STUDY
-                 and e.study["part"] == "faithful"), None)
-    if base is None:
-        return
-    cfg = base.config
-    for h in HEADROOM_PERIODS:
+    for (label, cfg), h in ((t, h) for t in targets for h in HEADROOM_PERIODS):
         t0 = time.perf_counter()
         improved, behaviour = jax.block_until_ready(headroom.headroom(
             cfg.env, cfg.controller, cfg.qlearning.actions, cfg.qlearning.gamma,
             jax.random.key(cfg.experiment.root_seed), poses, period=h))
         summary = headroom.summarize(improved, behaviour)
-        name = f"{HEADROOM_STUDY}-headroom-h{h}"
-        doc = {"run": name, "decision_period": h, "poses": poses, **summary,
-               "wall_s": time.perf_counter() - t0, "config": cfg.to_dict()}
+        name = f"headroom-{label}-h{h}"
+        doc = {"run": name, "label": label, "decision_period": h, "poses": poses,
+               "profile": cfg.env_profile, "start_distance_m": cfg.env.start_distance_m,
+               **summary, "wall_s": time.perf_counter() - t0, "config": cfg.to_dict()}
         (runs_dir / name).mkdir(parents=True, exist_ok=True)
         _write_atomic(runs_dir / name / "improve.json", json.dumps(doc, indent=2, default=float))
-        print(f"[headroom] H = {h}, {poses} poses: improved "
+        print(f"[headroom {label}, H = {h}] {poses} poses: improved "
               f"{summary['improved']['rate']['rate']:.3f} in "
               f"{summary['improved']['steps']['mean']:.0f} steps, behaviour "
               f"{summary['base']['rate']['rate']:.3f} in {summary['base']['steps']['mean']:.0f}"
               f" ({_fmt_s(doc['wall_s'])})", file=stream, flush=True)
 
 
-def headroom_docs(runs_dir: Path) -> list[dict[str, Any]]:
-    """The ``improve.json`` documents ``run_headroom`` wrote, by decision period."""
-    out = []
-    for h in HEADROOM_PERIODS:
-        path = runs_dir / f"{HEADROOM_STUDY}-headroom-h{h}" / "improve.json"
-        if path.is_file():
-            out.append(json.loads(path.read_text()))
-    return out
+def headroom_docs(runs_dir: Path, label: str | None = None) -> list[dict[str, Any]]:
+    """The ``improve.json`` documents ``run_headroom`` wrote (those of ``label`` if given),
+    sorted by label and decision period."""
+    docs = [json.loads(p.read_text()) for p in sorted(runs_dir.glob("headroom-*/improve.json"))]
+    docs = [d for d in docs if label is None or d.get("label") == label]
+    return sorted(docs, key=lambda d: (d.get("label", ""), d.get("decision_period", 0)))
 
 
 def control_figures(res: controls_mod.ControlResult, fig_dir: Path) -> list[str]:
@@ -742,7 +764,7 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
                 continue
             res = studies_mod.analyze_study(study, runs_of, dyn if both else "")
             if study == HEADROOM_STUDY:
-                res.headroom = headroom_docs(runs_dir)
+                res.headroom = headroom_docs(runs_dir, HEADROOM_STUDY)
             if res.cells:
                 res.figures = [study_figure(res, fig_dir)]
                 n_fig += 1
@@ -759,13 +781,16 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
         n_fig += len(res.figures)
         metas += [_run_meta(r, cid[0], "-") for r in runs_of]
         controls.append(res)
-    text = report.render(results, provenance, metas, command, studies, takes, controls)
+    headroom = [d for d in headroom_docs(runs_dir) if d.get("label") != HEADROOM_STUDY]
+    text = report.render(results, provenance, metas, command, studies, takes, controls,
+                         headroom)
     _write_atomic(out / "REPORT.md", text)
     _write_atomic(out / "report.json", json.dumps(
         {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
          "studies": [s.to_dict() for s in studies],
          "what_it_takes": [t.to_dict() for t in takes],
          "controls": [c.to_dict() for c in controls],
+         "headroom": [{k: v for k, v in d.items() if k != "config"} for d in headroom],
          "rule": verdicts.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
     return out / "REPORT.md", n_fig
 
@@ -829,7 +854,9 @@ def main(args: argparse.Namespace) -> int:
               f"({', '.join(e.name for e in experiments)}) on {jax.devices()[0].device_kind}, "
               f"compilation cache {cache or 'off'}", file=sys.stderr, flush=True)
         diverged = run_all(experiments, out / "runs", profile_label, args.verbose)
-        run_headroom(experiments, out / "runs", args.headroom_poses)
+        if args.headroom_poses > 0:
+            run_headroom(headroom_targets(experiments, config_dir), out / "runs",
+                         args.headroom_poses)
     if jax.process_index() != 0:
         return 0
     provenance = {

@@ -317,6 +317,11 @@ def analyze_online(run: RunData) -> ClaimResult:
     res.paper = "Q-RAN 10/10, 405 ± 12 steps; linear 8/10, 458 ± 14"
     res.ours = (f"Q-RAN {fmt(rq['rate'])}, {fmt(stq['mean'], '.0f')} steps; linear "
                 f"{fmt(rl['rate'])}, {fmt(stl['mean'], '.0f')} steps")
+    res.measured = {"qran": {"rate": rq, "steps": stq}, "linear": {"rate": rl, "steps": stl},
+                    "profile": (run.config.get("env") or {}).get("profile")}
+    if "linear_discrete" in run.controllers:
+        s, t, _ = run.eval("linear_discrete")
+        res.measured["behaviour"] = {"rate": rate_stats(s), "steps": steps_stats(s, t)}
     res.notes += [n for n in (_episodes_note(run), _failure_note(run, 0, [
         c for c in ("linear", "linear_discrete", "qran") if c in run.controllers]),
         _probe_note(run, 0), behaviour) if n]

@@ -139,6 +139,8 @@ class ClaimResult:
     figures: list[str] = dataclasses.field(default_factory=list)
     strips: list[Strip] = dataclasses.field(default_factory=list)
     strip_note: str = ""
+    # controller -> {"rate": rate_stats, "steps": steps_stats}, for the report's headline
+    measured: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def verdict(self) -> str:

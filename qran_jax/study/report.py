@@ -256,6 +256,92 @@ def render_controls(controls: Sequence[controls_mod.ControlResult]) -> list[str]
     return out
 
 
+def _rate_steps(m: Mapping[str, Any]) -> str:
+    """"rate [ci]; steps [ci]" of a controller's {"rate", "steps"} (steps "-" if none)."""
+    r, st = m["rate"], m["steps"]
+    return (f"{fmt(r['rate'])} {fmt_ci(r['ci'])}; "
+            + (f"{fmt(st['mean'], '.0f')} {fmt_ci(st['ci'], '.0f')}" if st["n"] else "-"))
+
+
+def _docks(m: Mapping[str, Any]) -> str:
+    """"rate [ci] in steps [ci] steps" (or "(no success)") for the headline's prose."""
+    r, st = m["rate"], m["steps"]
+    return (f"{fmt(r['rate'])} {fmt_ci(r['ci'])} of its episodes"
+            + (f" in {fmt(st['mean'], '.0f')} {fmt_ci(st['ci'], '.0f')} steps" if st["n"]
+               else ""))
+
+
+def headroom_table(docs: Sequence[Mapping[str, Any]]) -> str:
+    """One row per rollout improvement (``reproduce.run_headroom``): the behaviour policy and
+    the improved one from the same poses, their paired differences, departures and gaps."""
+    lines = ["| config | profile | start | H | poses | behaviour policy: success; steps | "
+             "rollout-improved: success; steps | improved − behaviour: success; steps (paired)"
+             " | decisions departing | median gap |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for d in docs:
+        gap = d.get("gap_median")
+        lines.append(_row(
+            d.get("label", "?").removesuffix(f"-{d.get('profile')}"), d.get("profile", "?"),
+            f"{fmt(d.get('start_distance_m'), '.1f')} m",
+            d["decision_period"], d["poses"], _rate_steps(d["base"]), _rate_steps(d["improved"]),
+            f"{fmt(d['rate_diff']['diff'], '+.3f')} {fmt_ci(d['rate_diff']['ci'], '+.3f')}; "
+            f"{fmt(d['steps_diff']['diff'], '+.0f')} {fmt_ci(d['steps_diff']['ci'], '+.0f')}",
+            fmt(d["share_departing"], ".2f"), "-" if gap is None else f"{gap:.2g}"))
+    return "\n".join(lines)
+
+
+def render_headroom(docs: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The markdown of "Headroom above the behaviour policy" (lines); none if not run."""
+    if not docs:
+        return []
+    return ["## Headroom above the behaviour policy", "",
+            "The behaviour policy (the linear prior discretized to the action set: Q-RAN's data "
+            "without their random actions) and one step of policy iteration on top of it, "
+            "computed by simulation (`qran probe --improve`, docs/probes.md): every H steps each "
+            "action is rolled out (hold it H steps, then the behaviour policy) with common "
+            "random numbers and the best is held. Both drive from the same start poses (the "
+            "runs' shared evaluation poses) with the same noise keys; intervals are over poses. "
+            "It is the upper reference a Q-learner of this state and action set could reach "
+            "after one improvement step.", "", headroom_table(docs), ""]
+
+
+def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any]],
+             studies: Sequence[StudyResult] | None) -> list[str]:
+    """The report's first paragraph: what the paper claims, what the faithful Q-RAN does, what
+    the behaviour policy already does, the headroom above it and which learner captures it."""
+    online = next((r for r in results if r.claim.id == "online-2m" and r.measured), None)
+    if online is None:
+        return []
+    m = online.measured
+    text = (f"**Headline.** The paper: after 23 episodes Q-RAN docks 10/10 in 405 steps from "
+            f"2 m against the linear controller's 8/10 in 458. Here (`runs/{online.run}`) the "
+            f"faithful Q-RAN docks {_docks(m['qran'])}, the linear controller "
+            f"{_docks(m['linear'])}.")
+    if "behaviour" in m:
+        text += (f" The behaviour policy Q-RAN learns from (the linear prior discretized) "
+                 f"already docks {_docks(m['behaviour'])}.")
+    label = f"{online.run}-{m.get('profile')}"  # the claim's own profile and distance
+    head = next((d for d in headroom if d.get("label") == label and d["decision_period"] == 1),
+                None)
+    if head is not None:
+        text += (f" One step of rollout improvement above it ({head.get('profile')} profile, "
+                 f"{head['poses']} poses) docks {_docks(head['improved'])}: "
+                 f"{fmt(head['steps_diff']['diff'], '+.0f')} "
+                 f"{fmt_ci(head['steps_diff']['ci'], '+.0f')} steps against the behaviour "
+                 "policy on the same poses.")
+    cells = [c for s in studies or () for c in s.cells]
+    if cells:
+        best = max(cells, key=lambda c: (c.lower if c.lower == c.lower else -1.0,
+                                         c.rate["rate"]))
+        text += (f" The best learner of the {len(cells)} study cells run, **{best.name}** "
+                 f"({best.study}), docks {fmt(best.rate['rate'])} {fmt_ci(best.rate['ci'])}: "
+                 + ("it reaches the behaviour policy's rate." if "behaviour" in m and
+                    best.rate["ci"][1] >= m["behaviour"]["rate"]["rate"] else
+                    "no learner captures the behaviour policy, let alone the headroom above it."))
+    else:
+        text += " No learner study was run in this report (`--only studies`)."
+    return [text, ""]
+
+
 # ---------------------------------------------------------------------------------------------
 # The whole report.
 
@@ -264,7 +350,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
            runs_meta: Sequence[Mapping[str, Any]], command: str = "",
            studies: Sequence[StudyResult] | None = None,
            takes: Sequence[TakesResult] = (),
-           controls: Sequence[controls_mod.ControlResult] = ()) -> str:
+           controls: Sequence[controls_mod.ControlResult] = (),
+           headroom: Sequence[Mapping[str, Any]] = ()) -> str:
     """REPORT.md: the verdict table, the rule, one section per claim, the differences from the
     paper and the provenance.
 
@@ -279,6 +366,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         (``analyze_what_it_takes``), after the claims; None leaves the studies' section out.
       controls: the positive controls run (``controls.analyze_control``), before the studies;
         none leaves their section out.
+      headroom: the rollout improvements over the behaviour policy (``improve.json``
+        documents of ``reproduce.run_headroom``), after the claims.
     """
     seeds = sorted({m["seeds"] for m in runs_meta}) if runs_meta else []
     out = ["# Section V of the Q-RAN paper, reproduced over seeds", ""]
@@ -288,8 +377,9 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         f"`{provenance.get('profile', '?')}`. Table I parameters and the profile as given; "
         "nothing was retuned to match the paper. Where a result differs from the paper the "
         "verdict says so, with the measured cause where a probe gives one.")
+    out += [""] + headline(results, headroom, studies)
     if command:
-        out += ["", f"Command: `{command}`"]
+        out += [f"Command: `{command}`"]
     out += ["", "## Verdicts", "", summary_table(results), "", "## The rule", "", RULE, "",
             "## Statistics", "", METHODS, ""]
     for i, res in enumerate(results, 1):
@@ -312,6 +402,7 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         for fig in res.figures:
             out += [f"![{Path(fig).stem}]({fig})", ""]
         out += render_strips(res)
+    out += render_headroom(headroom)
     if controls:
         out += render_controls(controls)
     if studies is not None:
