@@ -79,3 +79,30 @@ def test_the_behaviour_policy_evaluates_as_the_linear_prior_mapped_to_the_action
     assert set(np.unique(v[mask[0, 0]])) <= set(acts)
     assert not np.array_equal(res.trajectories["linear"][0][..., fields.index("v_rot_deg_s")],
                               traj[..., fields.index("v_rot_deg_s")])
+
+
+@pytest.mark.parametrize("actions", [BANG_BANG_ACTIONS, FIVE_ACTIONS])
+def test_discretized_controllers_are_to_discrete_of_the_continuous_ones(actions):
+    """``linear_discrete`` / ``ran_discrete`` (agent.controller_action) on random observations
+    equal ``controllers.to_discrete`` of ``linear`` / ``supervised_ran``'s commands."""
+    from qran_jax.learn import ran
+    from qran_jax.run import agent, config
+
+    cfg = config.from_dict({"qlearning": {"actions": list(actions)}})
+    cond = agent.condition_of(cfg)
+    setup = agent.Setup(cond, jax.random.key(0), jax.random.key(1))
+    rng = np.random.default_rng(0)
+    xs = jnp.asarray(rng.uniform(0, 1, (64, 2)), jnp.float32)
+    net, _ = ran.fit(cond.supervised_ran, xs, jnp.sin(4 * xs[:, 0]) - xs[:, 1], epochs=2)
+    obs = jnp.asarray(np.stack([rng.uniform(0, 60, 200), rng.uniform(-80, 80, 200),
+                                rng.uniform(-60, 60, 200)], -1), jnp.float32)
+    acts = np.asarray(actions)
+    for which, base in (("linear", lambda o: controllers.linear(o, cond.controller)),
+                        ("ran", lambda o: controllers.supervised_ran(
+                            cond.supervised_ran, net, o, cond.env,
+                            cond.supervised.output_scale))):
+        got = jax.vmap(lambda o, w=which: agent.controller_action(
+            setup, None, net, o, f"{w}_discrete"))(obs)
+        want = acts[np.asarray(controllers.to_discrete(jax.vmap(base)(obs), actions))]
+        np.testing.assert_array_equal(np.asarray(got), want)
+        assert len(np.unique(want)) > 1, which  # the observations span the switching line

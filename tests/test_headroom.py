@@ -70,3 +70,32 @@ def test_the_poses_are_the_engines_shared_evaluation_poses():
     np.testing.assert_array_equal(res.eval["linear_discrete"].steps[0, 0], base.steps)
     np.testing.assert_array_equal(res.eval["linear_discrete"].success[0, 0], base.goal)
     assert len(set(np.asarray(base.steps).tolist())) > 1  # three different starts
+
+
+def test_the_improvement_takes_the_higher_score_and_keeps_an_optimal_base(monkeypatch):
+    """Constructed scores in place of the rollouts: an action scoring higher is always taken;
+    scores that make the base policy optimal leave pi' equal to pi, step for step."""
+    from qran_jax.study import value_probe
+
+    env = docking.EnvParams(start_distance_m=0.8, t_max=200)
+    ctrl, acts = ControllerParams(), (-8.0, 8.0)
+
+    def second_best(key, state, first, *rest):  # action 1 scores higher everywhere
+        return jax.numpy.where(first == 1, 1.0, 0.0)
+
+    monkeypatch.setattr(value_probe, "branch_return", second_best)
+    imp, base = headroom.headroom(env, ctrl, acts, 0.99, KEY, 5)  # n_poses 5: a fresh trace
+    v_base = np.asarray(base.decisions)  # pi decides every step
+    assert (np.asarray(imp.decisions) == np.asarray(imp.steps)).all()
+    # always +8 deg/s: pi' departs wherever pi's action is -8, which it is somewhere
+    assert 0 < int(np.asarray(imp.departures).sum()) < int(np.asarray(imp.decisions).sum())
+    assert v_base.sum() > 0
+
+    def base_is_best(key, state, first, *rest):
+        return jax.numpy.where(first == value_probe.prior_action(state.obs, ctrl, acts), 1.0, 0.0)
+
+    monkeypatch.setattr(value_probe, "branch_return", base_is_best)
+    imp, base = headroom.headroom(env, ctrl, acts, 0.99, KEY, 4)
+    assert int(np.asarray(imp.departures).sum()) == 0
+    np.testing.assert_array_equal(imp.steps, base.steps)
+    np.testing.assert_array_equal(imp.ret, base.ret)

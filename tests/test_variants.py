@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax.learn import qlearning, ran
+from qran_jax.learn import qlearning, ran, tiles
 from qran_jax.run import config as C
 from qran_jax.run import engine, policy_probe
 from qran_jax.tasks import docking
@@ -328,3 +328,26 @@ def test_greedy_evaluation_holds_its_choice_for_the_decision_period():
         assert (blocks == blocks[:, :1]).all()  # constant within each block of 5 steps
     lin = res.trajectories["linear"][0][0, 0, ..., res.traj_fields.index("v_rot_deg_s")]
     assert not (lin[:, :20].reshape(-1, 5) == lin[:, :20].reshape(-1, 5)[:, :1]).all()
+
+
+def test_advantage_learning_on_a_tiny_table_matches_a_numpy_loop():
+    """One tiling of 3 x 3 tiles is a table: Q[cell, a] += lr (target - Q[cell, a]) with
+    Bellemare et al.'s target r + gamma max Q(s', .) - alpha (max Q(s, .) - Q(s, a))."""
+    q = qlearning.QConfig(approximator="tiles", q_form="per_action", state="observation",
+                          actions=(0.0, 1.0), tile_tilings=1, tile_per_dim=3, tile_lr=0.5,
+                          advantage=0.7, gamma=0.9)
+    net = qlearning.init_net(RAN, q, KEY, m=2)
+    table = np.zeros((2, 16))  # (T + 1)^2 cells per action, as the dense tile index
+    cfg = qlearning.tile_config(q, 2)
+    cell = lambda x: int(tiles.active_tiles(cfg, jnp.asarray(x, jnp.float32))[0])  # noqa: E731
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        s, s2 = rng.uniform(0, 1, 2), rng.uniform(0, 1, 2)
+        a, r, term = int(rng.integers(0, 2)), float(rng.normal()), bool(rng.random() < 0.1)
+        qs, q2 = table[:, cell(s)], table[:, cell(s2)]
+        target = r + (0.0 if term else 0.9 * q2.max()) - 0.7 * (qs.max() - qs[a])
+        table[a, cell(s)] += 0.5 * (target - qs[a])
+        net, info = qlearning.learn(RAN, q, net, jnp.asarray(s, jnp.float32), a, r,
+                                    jnp.asarray(s2, jnp.float32), term)
+        assert float(info.target) == pytest.approx(target, abs=1e-4)
+    np.testing.assert_allclose(np.asarray(net.weights), table, atol=1e-4)
