@@ -269,15 +269,20 @@ def behaviour_rows(run: RunData, c: int, which: str, paper_qran: PaperResult | N
     rows = [dataclasses.replace(row, primary=False) for row in rows]
     if paper_qran is None:
         return rows, None
-    both = rows[0].verdict == HOLDS and rows[1].verdict == HOLDS
+    # the paper's effect: Q-RAN docks as often as 10/10 allows and faster than the prior; the
+    # behaviour policy accounts for it if it docks as often and at least as fast
+    as_often = rows[0].verdict == HOLDS
+    as_fast = finite(st["mean"]) and st["mean"] <= paper_qran.steps_ci95()[1]
     return rows, (
         f"The behaviour policy alone ({name}: the prior's action mapped to the nearest of the "
         f"action set, the data Q-RAN learns from without its random actions) docks "
-        f"{fmt(r['rate'])} in {fmt(st['mean'], '.0f')} steps: "
-        + ("it **matches the paper's Q-RAN on both rows, so the discretization alone accounts "
-           "for the paper's effect** here; a learner need only recover its behaviour policy."
-           if both else "it does not match the paper's Q-RAN on both rows (see the table), so "
-           "the discretization alone does not account for the paper's effect here."))
+        f"{fmt(r['rate'])} in {fmt(st['mean'], '.0f')} steps (the paper's Q-RAN: "
+        f"{paper_qran.successes}/{paper_qran.trials} in {paper_qran.steps_mean:.0f}): "
+        + ("as often and at least as fast, so **the discretization alone accounts for the "
+           "paper's effect** here; a learner need only recover its behaviour policy."
+           if as_often and as_fast else
+           "not " + ("as fast" if as_often else "as often") + ", so the discretization alone "
+           "does not account for the paper's effect here."))
 
 
 def labelled_behaviour_rows(run: RunData, conditions: Sequence[tuple[str, int]],

@@ -301,7 +301,21 @@ def render_headroom(docs: Sequence[Mapping[str, Any]]) -> list[str]:
             "random numbers and the best is held. Both drive from the same start poses (the "
             "runs' shared evaluation poses) with the same noise keys; intervals are over poses. "
             "It is the upper reference a Q-learner of this state and action set could reach "
-            "after one improvement step.", "", headroom_table(docs), ""]
+            "after one improvement step.", "", headroom_table(docs), ""] + _headroom_notes(docs)
+
+
+def _headroom_notes(docs: Sequence[Mapping[str, Any]]) -> list[str]:
+    """A line for the improvements that lost to the behaviour policy (paired interval below 0)."""
+    worse = [d for d in docs if d["rate_diff"]["ci"][1] < 0]
+    if not worse:
+        return []
+    what = ", ".join(f"{d.get('label', '?')} H = {d['decision_period']} (median gap "
+                     f"{d.get('gap_median') or 0:.2g})" for d in worse)
+    return [f"- Where the rollout-improved policy docks less often than the behaviour policy "
+            f"({what}), its one rollout per action under the sensing noise is noisier than the "
+            "gaps it ranks: the improvement is guaranteed for exact values only (on a noise-free "
+            "task `tests/test_headroom.py` checks it pose by pose); `qran probe --improve "
+            "--rollouts R` averages R rollouts per action.", ""]
 
 
 def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any]],
