@@ -70,8 +70,10 @@ def test_only_names_controls_and_lists_them_when_wrong():
         reproduce.parse_controls("cartpol")
 
 
-def test_a_tiny_control_reproduces_into_its_report_section(tmp_path, monkeypatch, capsys):
-    (tmp_path / "mountaincar.toml").write_text('''
+def _tiny_control(directory: Path, name: str, task: str, parts: str, env: str = "") -> None:
+    """A control file of 2 seeds x 2 episodes x 2 starts on ``task`` with ``parts`` (and
+    ``env``, more lines of its [env] table)."""
+    (directory / f"{name}.toml").write_text(f"""
 [experiment]
 seeds = 2
 train_episodes = 2
@@ -79,18 +81,23 @@ eval_poses = 2
 trajectory_seeds = 0
 chunk_steps = 100
 [env]
-task = "gymnax:MountainCar-v0"
-t_max = 30
+task = "{task}"
+{env}
 [ran]
 capacity = 16
 [study]
 title = "tiny"
+{parts}""")
+
+
+def test_a_tiny_control_reproduces_into_its_report_section(tmp_path, monkeypatch, capsys):
+    _tiny_control(tmp_path, "mountaincar", "gymnax:MountainCar-v0", env="t_max = 30", parts="""
 [[study.parts]]
 name = "table-i"
 [[study.parts]]
 name = "tiles"
 set = { "qlearning.approximator" = "tiles" }
-''')
+""")
     monkeypatch.setattr(reproduce, "CONTROL_DIR", tmp_path)
     from qran_jax import cli
 
@@ -110,25 +117,13 @@ set = { "qlearning.approximator" = "tiles" }
 
 
 def test_a_diverging_part_is_reported_and_exits_0_unless_strict(tmp_path, monkeypatch, capsys):
-    (tmp_path / "cartpole.toml").write_text('''
-[experiment]
-seeds = 2
-train_episodes = 2
-eval_poses = 2
-trajectory_seeds = 0
-chunk_steps = 100
-[env]
-task = "gymnax:CartPole-v1"
-[ran]
-capacity = 16
-[study]
-title = "tiny"
+    _tiny_control(tmp_path, "cartpole", "gymnax:CartPole-v1", parts="""
 [[study.parts]]
 name = "table-i"
 [[study.parts]]
 name = "blow-up"
 set = { "ran.eta0" = 1000.0, "experiment.train_episodes" = 6 }
-''')
+""")
     monkeypatch.setattr(reproduce, "CONTROL_DIR", tmp_path)
     from qran_jax import cli
 
