@@ -140,4 +140,5 @@ def test_mujoco_panel_shows_each_frames_renders(episode):
 
 def test_only_the_cli_imports_render():
     importers = {m for m, deps in import_graph().items() if "qran_jax.viz.render" in deps}
-    assert importers == {"qran_jax.cli", "qran_jax.reproduce"}  # the command line, the report's strips
+    # the command line, the report's strips (drawn by viz/report_figures for qran reproduce)
+    assert importers == {"qran_jax.cli", "qran_jax.viz.report_figures"}

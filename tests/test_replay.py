@@ -215,5 +215,5 @@ def test_missing_or_unusable_sources_and_outputs(tiny_run, tmp_path, capsys):
 
 def test_only_the_commands_and_render_import_replay():
     importers = {m for m, deps in import_graph().items() if "qran_jax.viz.replay" in deps}
-    # the commands and the drawing
-    assert importers == {"qran_jax.cli", "qran_jax.reproduce", "qran_jax.viz.render"}
+    # the command line, the drawing and the report's strips (viz/report_figures)
+    assert importers == {"qran_jax.cli", "qran_jax.viz.report_figures", "qran_jax.viz.render"}
