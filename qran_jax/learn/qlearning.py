@@ -461,7 +461,7 @@ def _learn_double(ran_config: ran.RANConfig, config: QConfig, net: QNet, s: jax.
     mine, other = pick(i), pick(1 - i)
     q_next = q_values(ran_config, mine, one, s_next)
     value = q_values(ran_config, other, one, s_next)[jnp.argmax(q_next)]
-    target = reward * config.reward_scale + jnp.where(terminal, 0.0, discount * value)
+    target = td_target(reward * config.reward_scale, value, discount, terminal)
     target = shaped_target(one, target, lambda: q_values(ran_config, mine, one, s), action,
                            bounds)
     mine, info = _fit_sample(ran_config, one, mine, s, action, target)

@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from qran_jax.base.stats import finite
 from qran_jax.run import cpu_target
 from qran_jax.study import controls as controls_mod
 from qran_jax.study.claims import CLAIMS, NAMES, ClaimResult
@@ -344,8 +345,7 @@ def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any
                  "policy on the same poses.")
     cells = [c for s in studies or () for c in s.cells]
     if cells:
-        best = max(cells, key=lambda c: (c.lower if c.lower == c.lower else -1.0,
-                                         c.rate["rate"]))
+        best = max(cells, key=lambda c: (c.lower if finite(c.lower) else -1.0, c.rate["rate"]))
         text += (f" The best learner of the {len(cells)} study cells run, **{best.name}** "
                  f"({best.study}), docks {fmt(best.rate['rate'])} {fmt_ci(best.rate['ci'])}: "
                  + ("it reaches the behaviour policy's rate." if "behaviour" in m and
