@@ -208,10 +208,6 @@ def _headroom(args: argparse.Namespace, config, out, seed: int) -> int:
     from qran_jax.run.atomic import atomic_dir
     from qran_jax.study import headroom
 
-    for flag, value in (("--decision-period", args.decision_period),
-                        ("--rollouts", args.rollouts)):
-        if value < 1:
-            raise UsageError(f"{flag} {value}: must be at least 1")
     start = time.perf_counter()
     improved, base = jax.block_until_ready(headroom.headroom(
         config.env, config.controller, config.qlearning.actions, config.qlearning.gamma,
@@ -244,9 +240,15 @@ def _probe(args: argparse.Namespace) -> int:
     from qran_jax.study import value_probe
 
     for flag, value in (("--trajectories", args.trajectories),
-                        ("--states-per-trajectory", args.states_per_trajectory)):
+                        ("--states-per-trajectory", args.states_per_trajectory),
+                        ("--decision-period", args.decision_period),
+                        ("--rollouts", args.rollouts)):
         if value < 1:
             raise UsageError(f"{flag} {value}: must be at least 1")
+    if not 0.0 <= args.epsilon <= 1.0:
+        raise UsageError(f"--epsilon {args.epsilon}: allowed: 0 to 1")
+    if args.improve and args.epsilon:
+        raise UsageError("--epsilon: not with --improve (the improvement is over the prior alone)")
     if args.seed is not None and not 0 <= args.seed < 2**31:
         raise UsageError(f"--seed {args.seed}: allowed: 0 to {2**31 - 1}")
     config = cfg_mod.load(args.config, list(args.set or []))
@@ -261,11 +263,14 @@ def _probe(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     probe = jax.block_until_ready(value_probe.action_gaps(
         config.env, config.controller, config.qlearning.actions, config.qlearning.gamma,
-        jax.random.key(seed), args.trajectories, args.states_per_trajectory))
+        jax.random.key(seed), args.trajectories, args.states_per_trajectory,
+        args.decision_period, args.epsilon, args.rollouts))
     summary = value_probe.summarize(probe, config.ran.err_threshold)
     settings = {"trajectories": args.trajectories, "seed": seed,
                 "states_per_trajectory": args.states_per_trajectory,
-                "policy": "linear (eq. 15) on qlearning.actions, no exploration",
+                "decision_period": args.decision_period, "epsilon": args.epsilon,
+                "rollouts": args.rollouts,
+                "policy": "linear (eq. 15) on qlearning.actions, eq. (3) exploration at epsilon",
                 "wall_s": round(time.perf_counter() - start, 2), "versions": _versions()}
     value_probe.write_probe(out, {"summary": summary, "config": config.to_dict(),
                                   "probe": settings}, probe, force=args.force)
@@ -384,11 +389,15 @@ def _parser() -> argparse.ArgumentParser:
                        "behaviour policy (the linear prior discretized), against it on the same "
                        "--trajectories start poses (docs/probes.md, 'Headroom')")
     probe.add_argument("--decision-period", type=int, default=1, metavar="H",
-                       help="with --improve: steps between decisions, each action held H steps "
-                       "(default 1)")
+                       help="steps each first action is held before the prior takes over "
+                       "(with --improve: steps between decisions; default 1)")
     probe.add_argument("--rollouts", type=int, default=1, metavar="R",
-                       help="with --improve: rollouts per action and decision, common random "
+                       help="rollouts per action (and decision, with --improve), common random "
                        "numbers across actions (default 1)")
+    probe.add_argument("--epsilon", type=float, default=0.0, metavar="E",
+                       help="eq. (3)'s exploration rate of the behaviour the gap is measured "
+                       "under, in its episodes and after the held action (0 to 1; default 0: "
+                       "the prior alone); not with --improve")
     probe.set_defaults(func=_probe)
 
     ren = sub.add_parser("render", help="replay one evaluation episode and write it as an "
@@ -441,6 +450,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="start poses of the rollout improvement over the behaviour policy "
                      "(docs/probes.md, 'Headroom'), run beside claims online-2m and layered-4m "
                      "(both profiles) and the action-gap study (default 32; 0: none)")
+    rep.add_argument("--line-trajectories", type=int, default=32, metavar="N",
+                     help="start poses of the switching-line probes (the true gap's sign and "
+                     "ties by |v| bin; docs/probes.md, 'Along the switching line'), run beside "
+                     "claim online-2m on both profiles and sensings (default 32; 0: none)")
     rep.add_argument("--strict", action="store_true",
                      help="exit 3 if a study or control part's Q-values became non-finite "
                      "(default: the report's health column says so and the exit is 0; a claim's "

@@ -47,12 +47,18 @@ from typing import Any
 
 from qran_jax.run import compile_cache
 from qran_jax.run import results as results_mod
-from qran_jax.study import claim_analyses, report, verdicts
+from qran_jax.study import claim_analyses, report, switching_line, verdicts
 from qran_jax.study import claims as claims_mod
 from qran_jax.study import controls as controls_mod
 from qran_jax.study import provenance as provenance_mod
 from qran_jax.study import studies as studies_mod
-from qran_jax.viz.report_figures import control_figures, make_figures, make_strips, study_figure
+from qran_jax.viz.report_figures import (
+    control_figures,
+    line_figures,
+    make_figures,
+    make_strips,
+    study_figure,
+)
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
@@ -542,6 +548,27 @@ def run_headroom(targets: Sequence[tuple[str, Any]], runs_dir: Path, poses: int,
               f" ({_fmt_s(doc['wall_s'])})", file=stream, flush=True)
 
 
+LINE_CLAIM = "online-2m"  # the claim whose config the switching-line probes take
+LINE_STATES = 9  # states recorded per episode of the switching-line probes
+
+
+def run_line(experiments: Sequence[Experiment], runs_dir: Path, trajectories: int,
+             config_dir: Path = CONFIG_DIR) -> None:
+    """The switching-line probes (``study.switching_line``) of ``LINE_CLAIM``'s config on every
+    profile and sensing, if the claim is among the experiments."""
+    from qran_jax.run import config as cfg_mod
+    from qran_jax.study import switching_line
+
+    for e in experiments:
+        if e.study is None and e.claim == LINE_CLAIM:
+            base = [o for o in e.overrides if not o.startswith(("env.profile=", "env.sensing="))]
+            def config_of(profile: str, sensing: str, e: Experiment = e, base=base) -> Any:
+                return cfg_mod.load(Path(config_dir) / f"{e.claim}.toml",
+                                    [*base, f"env.profile={profile}", f"env.sensing={sensing}"])
+
+            switching_line.run(e.name, config_of, runs_dir, trajectories, LINE_STATES)
+
+
 def headroom_docs(runs_dir: Path, label: str | None = None) -> list[dict[str, Any]]:
     """The ``improve.json`` documents ``run_headroom`` wrote (those of ``label`` if given),
     sorted by label and decision period."""
@@ -600,8 +627,12 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
         metas += [_run_meta(r, cid[0], "-") for r in runs_of]
         controls.append(res)
     headroom = [d for d in headroom_docs(runs_dir) if d.get("label") != HEADROOM_STUDY]
+    line_docs = switching_line.load(runs_dir)
+    line = report.LineSection(switching_line.analyze(line_docs),
+                              line_figures(line_docs, fig_dir))
+    n_fig += len(line.figures)
     text = report.render(results, provenance, metas, command, studies, takes, controls,
-                         headroom)
+                         headroom, line)
     _write_atomic(out / "REPORT.md", text)
     _write_atomic(out / "report.json", json.dumps(
         {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
@@ -609,6 +640,7 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
          "what_it_takes": [t.to_dict() for t in takes],
          "controls": [c.to_dict() for c in controls],
          "headroom": [{k: v for k, v in d.items() if k != "config"} for d in headroom],
+         "switching_line": [{k: v for k, v in d.items() if k != "config"} for d in line_docs],
          "rule": verdicts.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
     return out / "REPORT.md", n_fig
 
@@ -650,6 +682,10 @@ def main(args: argparse.Namespace) -> int:
     check_profile(args.profile)
     if args.seeds is not None and args.seeds < 1:
         raise ReproduceError(f"--seeds {args.seeds}: must be at least 1")
+    for flag, n in (("--headroom-poses", args.headroom_poses),
+                    ("--line-trajectories", args.line_trajectories)):
+        if n < 0:
+            raise ReproduceError(f"{flag} {n}: must be at least 0 (0: none)")
     out = Path(args.out)
     config_dir = Path(args.config_dir) if args.config_dir else CONFIG_DIR
     experiments = plan(claims, args.dynamics, args.profile, args.seeds, args.root_seed,
@@ -675,6 +711,8 @@ def main(args: argparse.Namespace) -> int:
         if args.headroom_poses > 0:
             run_headroom(headroom_targets(experiments, config_dir), out / "runs",
                          args.headroom_poses)
+        if args.line_trajectories > 0:
+            run_line(experiments, out / "runs", args.line_trajectories, config_dir)
     if jax.process_index() != 0:
         return 0
     provenance = {

@@ -25,7 +25,7 @@ from qran_jax.viz import plots
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper"
-TINY = ["--seeds", "2", "--profile", "plain", "--no-compile-cache",
+TINY = ["--seeds", "2", "--profile", "plain", "--no-compile-cache", "--line-trajectories", "0",
         "--set", "env.sensing=ideal", "--set", "experiment.train_episodes=3",
         "--set", "experiment.eval_poses=2", "--set", "experiment.trajectory_seeds=1",
         "--set", "ran.capacity=16", "--set", "env.t_max=120", "--set", "env.start_distance_m=0.6",
@@ -83,6 +83,8 @@ def test_plan_names_overrides_and_dynamics():
     (["--seeds", "0"], "--seeds 0: must be at least 1"),
     (["--set", "ran.eta_0=1"], "unknown key [ran] eta_0"),
     (["--report-only"], "--report-only:"),
+    (["--line-trajectories", "-1"], "--line-trajectories -1: must be at least 0"),
+    (["--headroom-poses", "-2"], "--headroom-poses -2: must be at least 0"),
 ])
 def test_bad_input_is_one_line_and_status_2(tmp_path, capsys, args, message):
     out = tmp_path / "out"
@@ -197,6 +199,37 @@ def test_a_run_without_saved_nets_gets_a_note_not_training(tiny, tmp_path, monke
                            "networks")
     drawn = [s.path for s in strips if s.path]
     assert drawn and all((tmp_path / p).is_file() for p in drawn)
+
+
+def test_switching_line_section_from_the_claims_config(tiny, tmp_path, monkeypatch):
+    # One profile and sensing (two compiles: R = 1 and the exploring R), on the tiny claim's
+    # config: the probes' files, the report's section, table and figure.
+    from qran_jax.study import switching_line
+
+    monkeypatch.setattr(switching_line, "PROFILES", ("plain",))
+    monkeypatch.setattr(switching_line, "SENSINGS", ("ideal",))
+    out = tmp_path / "out"
+    shutil.copytree(tiny, out)
+    sets = [TINY[i + 1] for i, a in enumerate(TINY) if a == "--set"]
+    experiments = reproduce.plan(["online-2m"], "kinematic", "plain", 2, None, sets)
+    reproduce.run_line(experiments, out / "runs", 2)
+    docs = switching_line.load(out / "runs")
+    assert [switching_line._setting(d) for d in docs] == switching_line.settings()
+    assert all(d["config"]["env"]["t_max"] == 120 and d["label"] == "online-2m" for d in docs)
+    assert {d["rollouts"] for d in docs} == {1, switching_line.ROLLOUTS}  # ideal, exploring
+    _no_training(monkeypatch)
+    assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--report-only",
+                     "--out", str(out)]) == 0
+    text = (out / "REPORT.md").read_text()
+    section = text.split("## Where the value signal is along the prior's switching line")[1]
+    table = [ln for ln in section.split("\n\n")[3].splitlines() if ln.startswith("| plain")]
+    assert len(table) == len(docs)
+    assert "(figures/line-online-2m-plain-ideal.png)" in section
+    assert (out / "figures" / "line-online-2m-plain-ideal.png").read_bytes()[:8] == PNG
+    assert "Without noise, latency or lag (plain profile, ideal sensing)" in text.split(
+        "## Verdicts")[0]  # the headline states the measurement
+    rep = json.loads((out / "report.json").read_text())
+    assert len(rep["switching_line"]) == len(docs) and "config" not in rep["switching_line"][0]
 
 
 @pytest.mark.parametrize("figure", [f for f in plots.FIGURES if f != "sweep"])

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from qran_jax.base.stats import finite
 from qran_jax.run import cpu_target
@@ -30,6 +30,7 @@ from qran_jax.study.studies import (
     departure_kind,
     departures_text,
 )
+from qran_jax.study.switching_line import FAR, NEAR, LineRow, mechanism
 from qran_jax.study.verdicts import FAILS, METHODS, RULE
 
 # ---------------------------------------------------------------------------------------------
@@ -319,8 +320,60 @@ def _headroom_notes(docs: Sequence[Mapping[str, Any]]) -> list[str]:
             "--rollouts R` averages R rollouts per action.", ""]
 
 
+class LineSection(NamedTuple):
+    """The switching-line probes for REPORT.md: their rows and figure paths (as linked)."""
+
+    rows: Sequence[LineRow] = ()
+    figures: Sequence[str] = ()
+
+
+def _shares(region: Mapping[str, Any], keys: Sequence[str]) -> str:
+    return " / ".join(fmt(region.get(k), ".2f") for k in keys)
+
+
+def line_table(rows: Sequence[LineRow]) -> str:
+    """One row per switching-line probe: where the behaviour's steps lie, and the true gap's
+    sign near and away from pi's line."""
+    sign, resolved = ("prior_better", "tie", "other_better"), (
+        "resolved_prior_better", "resolved_other_better")
+    lines = [f"| claim profile / sensing | H | epsilon | R | episodes: goal; length | steps "
+             rf"with \|v\| < {NEAR:g} | near the line: pi better / tie / other better "
+             rf"(states) | near: resolved pi / other | \|v\| >= {FAR:g}: pi better / tie / "
+             f"other better (states) | far: resolved pi / other |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        st = r.setting
+        lines.append(_row(
+            f"{st.profile} / {st.sensing}", st.hold, f"{st.epsilon:g}", r.rollouts,
+            f"{fmt(r.goal_rate, '.2f')}; {fmt(r.length, '.0f')}", fmt(r.near["visits"], ".2f"),
+            f"{_shares(r.near, sign)} ({r.near['states']})", _shares(r.near, resolved),
+            f"{_shares(r.away, sign)} ({r.away['states']})", _shares(r.away, resolved)))
+    return "\n".join(lines)
+
+
+def render_line(section: LineSection) -> list[str]:
+    """The markdown of "Where the value signal is along the prior's line" (lines); none if not
+    run."""
+    if not section.rows:
+        return []
+    out = ["## Where the value signal is along the prior's switching line", "",
+           "The behaviour policy pi is bang-bang on the sign of v = K_alpha alpha_hat + K_beta "
+           "beta_hat (deg/s). From states of its own episodes (32 start poses, 9 states each, "
+           "`qran probe --decision-period H --epsilon E --rollouts R`, docs/probes.md), each "
+           "action is held H steps, then pi (or eq. (3)'s behaviour at epsilon) drives to the "
+           "episode's end, every action with the same keys. The sign of Q(pi's action) minus "
+           "the best other action's Q: pi better, an exact tie (equal returns), or another "
+           "action better (by the mean of R rollouts; 'resolved' where the t interval over the "
+           "rollouts excludes 0). 'Steps' counts every step of the episodes by |v|.", "",
+           mechanism(section.rows), "", line_table(section.rows), ""]
+    for fig in section.figures:
+        out += [f"![{Path(fig).stem}]({fig})", ""]
+    return out
+
+
 def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any]],
-             studies: Sequence[StudyResult] | None) -> list[str]:
+             studies: Sequence[StudyResult] | None,
+             line: Sequence[LineRow] = ()) -> list[str]:
     """The report's first paragraph: what the paper claims, what the faithful Q-RAN does, what
     the behaviour policy already does, the headroom above it and which learner captures it."""
     online = next((r for r in results if r.claim.id == "online-2m" and r.measured), None)
@@ -353,6 +406,8 @@ def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any
                     "no learner captures the behaviour policy, let alone the headroom above it."))
     else:
         text += " No learner study was run in this report (`--only studies`)."
+    if line:
+        text += " " + mechanism(line)
     return [text, ""]
 
 
@@ -365,7 +420,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
            studies: Sequence[StudyResult] | None = None,
            takes: Sequence[TakesResult] = (),
            controls: Sequence[controls_mod.ControlResult] = (),
-           headroom: Sequence[Mapping[str, Any]] = ()) -> str:
+           headroom: Sequence[Mapping[str, Any]] = (),
+           line: LineSection | None = None) -> str:
     """REPORT.md: the verdict table, the rule, one section per claim, the differences from the
     paper and the provenance.
 
@@ -382,6 +438,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         none leaves their section out.
       headroom: the rollout improvements over the behaviour policy (``improve.json``
         documents of ``reproduce.run_headroom``), after the claims.
+      line: the switching-line probes (``switching_line.analyze``) and their figures, after
+        the headroom.
     """
     seeds = sorted({m["seeds"] for m in runs_meta}) if runs_meta else []
     out = ["# Section V of the Q-RAN paper, reproduced over seeds", ""]
@@ -391,7 +449,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         f"`{provenance.get('profile', '?')}`. Table I parameters and the profile as given; "
         "nothing was retuned to match the paper. Where a result differs from the paper the "
         "verdict says so, with the measured cause where a probe gives one.")
-    out += [""] + headline(results, headroom, studies)
+    line = line or LineSection()
+    out += [""] + headline(results, headroom, studies, line.rows)
     if command:
         out += [f"Command: `{command}`"]
     out += ["", "## Verdicts", "", summary_table(results), "", "## The rule", "", RULE, "",
@@ -417,6 +476,7 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
             out += [f"![{Path(fig).stem}]({fig})", ""]
         out += render_strips(res)
     out += render_headroom(headroom)
+    out += render_line(line)
     if controls:
         out += render_controls(controls)
     if studies is not None:

@@ -611,6 +611,58 @@ def study_figure(panels: Sequence[Mapping[str, Any]], linear: Mapping[str, Any] 
     return fig
 
 
+def line_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
+    """Where the gap is: by |v| bin, the share of states where another action is better and the
+    share of exact ties (a line per decision period H; dashed: eq. (3)'s exploration), and
+    beneath, where the behaviour's steps lie (the |v| histogram of the probes' episodes).
+
+    Args:
+      docs: ``line.json`` documents of one config, profile and sensing
+        (``study.switching_line``), each with ``hold``, ``epsilon`` and ``summary``.
+      title: the figure's title.
+    """
+    fig = Figure(figsize=(11.0, 6.4), layout="constrained")
+    top, bottom = fig.subfigures(2, 1, height_ratios=(1.6, 1.0))
+    axes = top.subplots(1, 2, sharey=True)
+    hist = bottom.subplots(1, 1)
+    ranges = [r["range"] for r in docs[0]["summary"]["by_abs_v"]]
+    labels = [f"{lo:g}-{hi:g}" if hi is not None else f">{lo:g}" for lo, hi in ranges]
+    x = np.arange(len(labels))
+    holds = sorted({d["hold"] for d in docs})
+    colours = matplotlib.colormaps["viridis"](np.linspace(0.0, 0.85, len(holds)))
+    for d in docs:
+        rows = d["summary"]["by_abs_v"]
+        style = dict(color=colours[holds.index(d["hold"])], marker="o",
+                     linestyle="--" if d["epsilon"] else "-",
+                     label=f"H = {d['hold']}" + (f", epsilon {d['epsilon']:g}" if d["epsilon"]
+                                                 else ""))
+        for ax, key in zip(axes, ("other_better", "tie"), strict=True):
+            y = [np.nan if r[key] is None else r[key] for r in rows]
+            ax.plot(x, y, **style)
+    for ax, what in zip(axes, ("another action better (mean of the rollouts)",
+                               "an exact tie"), strict=True):
+        ax.set_title(f"share of states where {what}", fontsize=10)
+        ax.set_xticks(x, labels, fontsize=8)
+        ax.set_xlabel("|v| = |K_alpha alpha_hat + K_beta beta_hat| (deg/s)")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0].axhline(0.5, color="grey", linestyle=":", label="0.5 (a coin flip)")
+    axes[0].legend(fontsize=8)
+    width = 0.8 / max(len({d["epsilon"] for d in docs}), 1)
+    for i, eps in enumerate(sorted({d["epsilon"] for d in docs})):
+        d = next(d for d in docs if d["epsilon"] == eps)
+        share = [v["share"] for v in d["summary"]["visits_by_abs_v"]]
+        hist.bar(x + (i - 0.5 * (len({e["epsilon"] for e in docs}) - 1)) * width, share, width,
+                 label=f"behaviour's steps, epsilon {eps:g}", alpha=0.8)
+    hist.set_xticks(x, labels, fontsize=8)
+    hist.set_ylabel("share of steps")
+    hist.set_xlabel("|v| (deg/s)")
+    hist.legend(fontsize=8)
+    hist.grid(alpha=0.3, axis="y")
+    fig.suptitle(title, fontsize=11)
+    return fig
+
+
 def load_arrays(run_dir: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """metrics.npz's arrays and config.json's dict of a run directory.
 

@@ -1,11 +1,13 @@
 """The figures of a reproduction's REPORT.md: each claim's figures (``make_figures``), its
 episode strips (``make_strips``: the run's saved networks replayed by ``replay`` and drawn by
-``render``; nothing is trained again), a study's (``study_figure``) and a positive control's
-(``control_figures``). ``qran reproduce`` calls them while writing the report."""
+``render``; nothing is trained again), a study's (``study_figure``), a positive control's
+(``control_figures``) and the switching-line probes' (``line_figures``). ``qran reproduce`` calls
+them while writing the report."""
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -196,3 +198,21 @@ def control_figures(res: controls_mod.ControlResult, fig_dir: Path) -> list[str]
         ylabel="success rate" if success else "episode length (steps)", level_label="the bar")
     greedy = plots.save(fig, fig_dir / f"control-{res.spec.id}-greedy.png")
     return [f"{fig_dir.name}/{curves.name}", f"{fig_dir.name}/{greedy.name}"]
+
+
+def line_figures(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> list[str]:
+    """One "where the gap is" figure per config, profile and sensing of the switching-line
+    probes (``study.switching_line``); their paths as REPORT.md links them."""
+    from qran_jax.viz import plots
+
+    groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
+    for d in docs:
+        groups.setdefault((d["label"], d["profile"], d["sensing"]), []).append(d)
+    paths = []
+    for (label, profile, sensing), group in groups.items():
+        n = group[0]["trajectories"]
+        fig = plots.line_figure(group, f"{label}, {profile} profile, {sensing} sensing: the true "
+                                f"gap by distance from the prior's switching line ({n} episodes)")
+        path = plots.save(fig, fig_dir / f"line-{label}-{profile}-{sensing}.png")
+        paths.append(f"{fig_dir.name}/{path.name}")
+    return paths
