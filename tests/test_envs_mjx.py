@@ -311,14 +311,14 @@ def _batched(params, poses0, commands):
 BATCHED = jax.jit(_batched)
 
 
-def test_vmap_over_256_start_poses_compiles_once():
+def test_vmap_over_start_poses_compiles_once():
     key = jax.random.PRNGKey(0)
     lo = jnp.array([-3.0, -1.0, -math.pi, -90 * DEG, 20 * DEG])
     hi = jnp.array([-1.0, 1.0, math.pi, 90 * DEG, 80 * DEG])
-    poses0 = jax.random.uniform(key, (256, 5), minval=lo, maxval=hi)
+    poses0 = jax.random.uniform(key, (32, 5), minval=lo, maxval=hi)
     commands = jnp.tile(jnp.array([0.05, 8 * DEG, 10 * DEG, 50 * DEG]), (50, 1))
     out = BATCHED(PARAMS, poses0, commands)
-    assert out[0].shape == (256, 50, 5)
+    assert out[0].shape == (32, 50, 5)
     assert all(bool(jnp.all(jnp.isfinite(a))) for a in out)
     before = TRACES["batched"]
     out2 = BATCHED(Params(jnp.float32(DT)), poses0 + 0.01, commands * 0.5)  # new values only

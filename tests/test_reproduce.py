@@ -105,7 +105,11 @@ def test_existing_directory_needs_force(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("repro") / "out"
-    assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--out", str(out)]) == 0
+    with pytest.MonkeyPatch.context() as mp:  # one headroom program: one profile, one period
+        mp.setattr(reproduce, "HEADROOM_PROFILES", ("plain",))
+        mp.setattr(reproduce, "HEADROOM_PERIODS", (1,))
+        assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--headroom-poses", "3",
+                         "--out", str(out)]) == 0
     return out
 
 
@@ -134,6 +138,9 @@ def test_reproduce_writes_report_runs_and_figures(tiny, capsys):
         assert f"(figures/{name})" in text
     rep = json.loads((tiny / "report.json").read_text())
     assert [c["claim"] for c in rep["claims"]] == list(claims.CLAIM_IDS)
+    (head,) = rep["headroom"]
+    assert (head["label"], head["decision_period"], head["poses"]) == ("online-2m-plain", 1, 3)
+    assert "## Headroom above the behaviour policy" in text and "| online-2m | plain |" in text
     section = text.split("## 1. ")[1].split("## 2. ")[0]
     assert ("Episode strips: linear success, linear failure, Q-RAN success, Q-RAN failure ("
             in section)
