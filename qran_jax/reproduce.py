@@ -50,10 +50,12 @@ from qran_jax.run import results as results_mod
 from qran_jax.study import claim_analyses, report, switching_line, verdicts
 from qran_jax.study import claims as claims_mod
 from qran_jax.study import controls as controls_mod
+from qran_jax.study import ladder as ladder_mod
 from qran_jax.study import provenance as provenance_mod
 from qran_jax.study import studies as studies_mod
 from qran_jax.viz.report_figures import (
     control_figures,
+    ladder_figure,
     line_figures,
     make_figures,
     make_strips,
@@ -63,6 +65,7 @@ from qran_jax.viz.report_figures import (
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
 CONTROL_DIR = Path(__file__).resolve().parents[1] / "configs" / "controls"
+LADDER_FILE = STUDY_DIR / "ladder.toml"
 STUDIES_ALIAS = "studies"  # --only studies: every study of studies.STUDY_IDS
 PART_NAME = re.compile(r"^[a-z0-9][a-z0-9-]*$")
 PART_KEYS = ("name", "about", "set", "sweep")
@@ -79,7 +82,7 @@ def _selection(only: str | None) -> list[str]:
     """The names ``--only`` lists, each checked against the claims and the studies."""
     names = [n.strip() for n in only.split(",")]
     allowed = (*claims_mod.CLAIM_IDS, *studies_mod.STUDY_IDS, STUDIES_ALIAS,
-               *controls_mod.CONTROL_IDS, controls_mod.CONTROLS_ALIAS)
+               *controls_mod.CONTROL_IDS, controls_mod.CONTROLS_ALIAS, ladder_mod.LADDER_ID)
     bad = [n for n in names if n not in allowed]
     if bad:
         shown = ", ".join(map(repr, bad))
@@ -87,7 +90,8 @@ def _selection(only: str | None) -> list[str]:
                              f"{', '.join(claims_mod.CLAIM_IDS)}; studies: "
                              f"{', '.join(studies_mod.STUDY_IDS)} or {STUDIES_ALIAS} (all of "
                              f"them); controls: {', '.join(controls_mod.CONTROL_IDS)} or "
-                             f"{controls_mod.CONTROLS_ALIAS} (all of them)")
+                             f"{controls_mod.CONTROLS_ALIAS} (all of them); the learnability "
+                             f"ladder: {ladder_mod.LADDER_ID}")
     return names
 
 
@@ -128,6 +132,36 @@ def parse_controls(only: str | None) -> list[str]:
     names = _selection(only)
     return [c for c in controls_mod.CONTROL_IDS
             if c in names or controls_mod.CONTROLS_ALIAS in names]
+
+
+def parse_ladder(only: str | None) -> bool:
+    """Whether ``--only`` selects the learnability ladder (not run by default).
+
+    Raises:
+      ReproduceError: an unknown or empty name.
+    """
+    return only is not None and ladder_mod.LADDER_ID in _selection(only)
+
+
+def plan_ladder(profile: str | None, root_seed: int | None, extra: Sequence[str],
+                config_dir: Path = CONFIG_DIR) -> tuple[Any, Any]:
+    """The ladder file (``configs/studies/ladder.toml``) and its claim's config with the
+    command's overrides, both checked before anything runs.
+
+    Raises:
+      ReproduceError: a malformed ladder file. ConfigError: a bad override.
+    """
+    from qran_jax.run import config as cfg_mod
+
+    try:
+        spec = ladder_mod.load_spec(LADDER_FILE)
+    except ladder_mod.LadderError as err:
+        raise ReproduceError(str(err)) from None
+    path = Path(config_dir) / f"{spec.config}.toml"
+    if not path.is_file():
+        raise ReproduceError(f"ladder: config {spec.config!r} ({path}) not found; allowed: "
+                             f"{', '.join(claims_mod.CLAIM_IDS)}")
+    return spec, cfg_mod.load(path, command_overrides(None, profile, None, root_seed, extra))
 
 
 def check_profile(profile: str | None) -> None:
@@ -627,12 +661,15 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
         metas += [_run_meta(r, cid[0], "-") for r in runs_of]
         controls.append(res)
     headroom = [d for d in headroom_docs(runs_dir) if d.get("label") != HEADROOM_STUDY]
+    ladder = ladder_mod.analyze(ladder_mod.load(runs_dir, _ladder_order()))
+    ladder_fig = ladder_figure(ladder.docs, fig_dir) if ladder.docs else None
+    n_fig += ladder_fig is not None
     line_docs = switching_line.load(runs_dir)
     line = report.LineSection(switching_line.analyze(line_docs),
                               line_figures(line_docs, fig_dir))
     n_fig += len(line.figures)
     text = report.render(results, provenance, metas, command, studies, takes, controls,
-                         headroom, line)
+                         headroom, line, report.LadderSection(ladder, ladder_fig))
     _write_atomic(out / "REPORT.md", text)
     _write_atomic(out / "report.json", json.dumps(
         {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
@@ -641,8 +678,17 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
          "controls": [c.to_dict() for c in controls],
          "headroom": [{k: v for k, v in d.items() if k != "config"} for d in headroom],
          "switching_line": [{k: v for k, v in d.items() if k != "config"} for d in line_docs],
+         "ladder": ladder.docs,
          "rule": verdicts.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
     return out / "REPORT.md", n_fig
+
+
+def _ladder_order() -> list[str]:
+    """The cells' names in the ladder file's order (none if it cannot be read)."""
+    try:
+        return [c.name for c in ladder_mod.load_spec(LADDER_FILE).cells]
+    except ladder_mod.LadderError:
+        return []
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -693,6 +739,8 @@ def main(args: argparse.Namespace) -> int:
     experiments += plan_studies(studies, args.dynamics, args.profile, args.seeds,
                                 args.root_seed, args.set or [], config_dir)
     experiments += plan_controls(controls, args.seeds, args.root_seed, args.set or [])
+    ladder = (plan_ladder(args.profile, args.root_seed, args.set or [], config_dir)
+              if parse_ladder(args.only) else None)
     if args.report_only:
         if not (out / "runs").is_dir():
             raise ReproduceError(f"--report-only: {out / 'runs'} not found")
@@ -713,6 +761,9 @@ def main(args: argparse.Namespace) -> int:
                          args.headroom_poses)
         if args.line_trajectories > 0:
             run_line(experiments, out / "runs", args.line_trajectories, config_dir)
+        if ladder is not None:
+            (out / "runs").mkdir(parents=True, exist_ok=True)
+            ladder_mod.run(*ladder, out / "runs", args.seeds or ladder_mod.SEEDS)
     if jax.process_index() != 0:
         return 0
     provenance = {
@@ -721,9 +772,11 @@ def main(args: argparse.Namespace) -> int:
         "wall_s": time.perf_counter() - start, "compile_cache": str(cache) if cache else None,
         "profile": args.profile or "paper (configs/paper)", "dynamics": args.dynamics,
         "claims": claims, "studies": studies, "controls": controls,
+        "ladder": ladder is not None,
     }
-    path, n_fig = write_report(out, [*claims, *studies, *controls], args.dynamics, provenance,
-                               command_line(args))
+    path, n_fig = write_report(out, [*claims, *studies, *controls,
+                                     *([ladder_mod.LADDER_ID] if ladder else [])],
+                               args.dynamics, provenance, command_line(args))
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
           f"({_fmt_s(time.perf_counter() - start)})")
     return _divergence_status(diverged, out, args.strict)

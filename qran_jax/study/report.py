@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 from qran_jax.base.stats import finite
 from qran_jax.run import cpu_target
 from qran_jax.study import controls as controls_mod
+from qran_jax.study import ladder as ladder_mod
 from qran_jax.study.claims import CLAIMS, NAMES, ClaimResult
 from qran_jax.study.fmt import fmt, fmt_ci
 from qran_jax.study.provenance import seed_list
@@ -371,6 +372,69 @@ def render_line(section: LineSection) -> list[str]:
     return out
 
 
+class LadderSection(NamedTuple):
+    """The learnability ladder for REPORT.md: its analysis and figure path (as linked)."""
+
+    result: ladder_mod.LadderResult | None = None
+    figure: str | None = None
+
+
+def _diff(d: Mapping[str, Any], f: str) -> str:
+    return f"{fmt(d['diff'], f)} {fmt_ci(d['ci'], f)}"
+
+
+def ladder_table(docs: Sequence[Mapping[str, Any]]) -> str:
+    """One row per ladder cell: its greedy success and steps, paired against the behaviour
+    policy and the linear controller, the seeds at the behaviour policy's rate, the learned
+    gap's sign agreement and (poly-1) the switching line's angle."""
+    lines = ["| cell | features | estimator | episodes | H | epsilon | greedy success | steps | "
+             "− behaviour: success; steps (paired) | − linear: success; steps (paired) | "
+             "seeds at the behaviour's rate | sign agreement | line angle (median) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for d in docs:
+        c, r, st = d["cell"], d["learned"]["rate"], d["learned"]["steps"]
+        angle = d.get("line_angle_deg")
+        lines.append(_row(
+            c["name"], c["features"] + (f" {c['degree']}" if c["features"] == "poly" else ""),
+            c["estimator"], c["episodes"], c["hold"], fmt(c["epsilon"], "g"),
+            f"{fmt(r['rate'])} {fmt_ci(r['ci'])}",
+            fmt(st["mean"], ".0f") if st["n"] else "-",
+            f"{_diff(d['vs_behaviour']['rate'], '+.3f')}; "
+            f"{_diff(d['vs_behaviour']['steps'], '+.0f')}",
+            f"{_diff(d['vs_linear']['rate'], '+.3f')}; {_diff(d['vs_linear']['steps'], '+.0f')}",
+            fmt(d["share_seeds_reaching_behaviour"], ".2f"), fmt(d.get("sign_agreement"), ".2f"),
+            "-" if not angle else f"{sorted(angle)[len(angle) // 2]:.0f}°"))
+    return "\n".join(lines)
+
+
+def render_ladder(section: LadderSection) -> list[str]:
+    """The markdown of "What a learner needs" (lines); none if the ladder was not run."""
+    res = section.result
+    if res is None or not res.docs:
+        return []
+    d0 = res.docs[0]
+    out = ["## What a learner needs: the learnability ladder", "",
+           "Every cell fits the same transitions of eq. (3)'s behaviour (per seed, collected "
+           "once per epsilon and decision period H; a cell of E episodes takes the first E) "
+           "with one estimator on one feature set (docs/studies.md, 'The ladder'); its greedy "
+           "policy, holding each choice H steps, drives from the shared evaluation poses beside "
+           "the behaviour policy (the prior discretized) and the linear controller, with the "
+           "same noise keys (paired; intervals over seeds and poses). 'Sign agreement': the "
+           "share of the behaviour's own states (issue 29's probe, 4 rollouts, resolved signs "
+           "only) where the learned gap's sign against the prior's action is the true one. "
+           "'Line angle': poly-1's learned switching line against the prior's (0° the same).",
+           "", f"**{ladder_mod.summary(res)}**", "",
+           f"References on the same poses: behaviour policy "
+           f"{fmt(d0['behaviour']['rate']['rate'])} {fmt_ci(d0['behaviour']['rate']['ci'])} in "
+           f"{fmt(d0['behaviour']['steps']['mean'], '.0f')} steps; linear controller "
+           f"{fmt(d0['linear']['rate']['rate'])} {fmt_ci(d0['linear']['rate']['ci'])} in "
+           f"{fmt(d0['linear']['steps']['mean'], '.0f')} steps.", "", ladder_table(res.docs),
+           ""]
+    if section.figure:
+        out += [f"![ladder]({section.figure})", ""]
+    return out
+
+
 def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any]],
              studies: Sequence[StudyResult] | None,
              line: Sequence[LineRow] = ()) -> list[str]:
@@ -421,7 +485,7 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
            takes: Sequence[TakesResult] = (),
            controls: Sequence[controls_mod.ControlResult] = (),
            headroom: Sequence[Mapping[str, Any]] = (),
-           line: LineSection | None = None) -> str:
+           line: LineSection | None = None, ladder: LadderSection | None = None) -> str:
     """REPORT.md: the verdict table, the rule, one section per claim, the differences from the
     paper and the provenance.
 
@@ -440,6 +504,7 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         documents of ``reproduce.run_headroom``), after the claims.
       line: the switching-line probes (``switching_line.analyze``) and their figures, after
         the headroom.
+      ladder: the learnability ladder (``ladder.analyze``) and its figure, after the studies.
     """
     seeds = sorted({m["seeds"] for m in runs_meta}) if runs_meta else []
     out = ["# Section V of the Q-RAN paper, reproduced over seeds", ""]
@@ -481,6 +546,7 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         out += render_controls(controls)
     if studies is not None:
         out += render_studies(studies, takes)
+    out += render_ladder(ladder or LadderSection())
     diffs = differences(results)
     out += ["## Where the results differ from the paper", ""]
     out += diffs or ["No row of this reproduction contradicts the paper."]

@@ -62,7 +62,7 @@ def settings() -> list[Setting]:
 
 
 def run(label: str, config_of: Callable[[str, str], Any], runs_dir: Path, trajectories: int,
-        states: int, stream=sys.stderr) -> list[Path]:
+        states: int, stream=None) -> list[Path]:
     """Runs every ``settings()`` probe of a config and writes its ``line.json``.
 
     Args:
@@ -80,6 +80,7 @@ def run(label: str, config_of: Callable[[str, str], Any], runs_dir: Path, trajec
     from qran_jax.run.atomic import atomic_file
     from qran_jax.study import value_probe
 
+    stream = stream or sys.stderr
     written = []
     for st in settings():
         cfg = config_of(st.profile, st.sensing)

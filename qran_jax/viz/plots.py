@@ -663,6 +663,50 @@ def line_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
     return fig
 
 
+def ladder_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
+    """Greedy success against the episodes of data (log x), a line per features and estimator
+    at H = 1 and Table I's epsilon, with 95 % intervals; the behaviour policy and the linear
+    controller as bands (the same poses and noise keys). Cells of another H or epsilon are
+    drawn as single hollow points beside the line of their features and estimator."""
+    fig = Figure(figsize=(10.5, 5.6), layout="constrained")
+    ax = fig.subplots()
+    lines: dict[tuple[str, int, str], list[Mapping[str, Any]]] = {}
+    for d in docs:
+        c = d["cell"]
+        lines.setdefault((c["features"], c["degree"], c["estimator"]), []).append(d)
+    cmap = matplotlib.colormaps["tab20"]
+    for i, ((f, deg, est), group) in enumerate(sorted(lines.items())):
+        colour = cmap(i % 20)
+        label = f"{f}{deg if f == 'poly' else ''} {est}"
+        main = sorted((d for d in group if d["cell"]["hold"] == 1
+                       and d["cell"]["epsilon"] == 0.2), key=lambda d: d["cell"]["episodes"])
+        for pts, style in ((main, dict(marker="o", linestyle="-")),
+                           ([d for d in group if d not in main],
+                            dict(marker="s", linestyle="none", markerfacecolor="none"))):
+            if not pts:
+                continue
+            x = np.array([d["cell"]["episodes"] for d in pts], float)
+            x = x * (1.0 + 0.03 * (i - len(lines) / 2) / max(len(lines), 1))  # de-overlap
+            y = np.array([d["learned"]["rate"]["rate"] for d in pts])
+            lo = np.array([d["learned"]["rate"]["ci"][0] for d in pts])
+            hi = np.array([d["learned"]["rate"]["ci"][1] for d in pts])
+            ax.errorbar(x, y, yerr=[y - lo, hi - y], color=colour, capsize=2, **style,
+                        label=label if style["linestyle"] == "-" or not main else None)
+    for key, name, colour in (("behaviour", "behaviour policy", "black"),
+                              ("linear", "linear controller, eq. (15)", "tab:green")):
+        r = docs[0][key]["rate"]
+        ax.axhspan(r["ci"][0], r["ci"][1], color=colour, alpha=0.12)
+        ax.axhline(r["rate"], color=colour, linestyle="--", label=name)
+    ax.set_xscale("log")
+    ax.set_xlabel("episodes of eq. (3)'s behaviour in the data (log scale)")
+    ax.set_ylabel("greedy success rate")
+    ax.set_ylim(-0.03, 1.03)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    ax.set_title(title, fontsize=10)
+    return fig
+
+
 def load_arrays(run_dir: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """metrics.npz's arrays and config.json's dict of a run directory.
 

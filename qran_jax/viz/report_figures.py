@@ -1,7 +1,8 @@
 """The figures of a reproduction's REPORT.md: each claim's figures (``make_figures``), its
 episode strips (``make_strips``: the run's saved networks replayed by ``replay`` and drawn by
 ``render``; nothing is trained again), a study's (``study_figure``), a positive control's
-(``control_figures``) and the switching-line probes' (``line_figures``). ``qran reproduce`` calls
+(``control_figures``), the switching-line probes' (``line_figures``) and the ladder's
+(``ladder_figure``). ``qran reproduce`` calls
 them while writing the report."""
 
 from __future__ import annotations
@@ -216,3 +217,17 @@ def line_figures(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> list[str]:
         path = plots.save(fig, fig_dir / f"line-{label}-{profile}-{sensing}.png")
         paths.append(f"{fig_dir.name}/{path.name}")
     return paths
+
+
+def ladder_figure(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> str:
+    """The learnability ladder's figure (greedy success against episodes); its path as
+    REPORT.md links it."""
+    from qran_jax.viz import plots
+
+    d0 = docs[0]
+    fig = plots.ladder_figure(docs, f"the learnability ladder: greedy success ({d0['seeds']} "
+                              f"seeds x {d0['eval_poses']} poses, {d0['profile']} profile, "
+                              f"{d0['sensing']} sensing, {d0['start_distance_m']:g} m; hollow: "
+                              "another H or epsilon)")
+    path = plots.save(fig, fig_dir / "ladder.png")
+    return f"{fig_dir.name}/{path.name}"

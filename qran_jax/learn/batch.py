@@ -1,0 +1,208 @@
+"""Learners that fit one stored set of transitions: the estimators of issue 30's ladder.
+
+Every learner here is linear in fixed features (``features.q_features``: Q(s, a) =
+theta . phi(s, a)) and takes the same arrays, so that the representation, the estimator, the data
+and the time scale can be varied one at a time. Transitions are option transitions
+(s, a, R, s', discount): R the discounted reward sum of the k steps the action was held,
+``discount`` = gamma^k, or 0 where s' is terminal (a time-out is not: it bootstraps, as
+``qlearning.timeout = "bootstrap"``). Rows with ``mask`` False are padding.
+
+- ``lstdq``: the TD fixed point of a given policy's Q (Lagoudakis and Parr, 2003):
+  theta solves ``sum phi (phi - discount phi'_pi)^T theta = sum phi R`` (+ ridge), phi'_pi the
+  next features under the evaluated policy (the behaviour's expectation: ``expected_next``);
+- ``lspi``: LSTDQ iterated on its own greedy policy;
+- ``mc_regression``: ridge regression of the Monte Carlo returns G(s, a) on phi(s, a);
+- ``behaviour_cloning``: a least-squares classifier of the behaviour's action (one-hot targets
+  on phi(s)), the imitation reference;
+- ``online_q``: Watkins Q-learning by normalized LMS, one step per transition in order (what the
+  paper's robot could afford), and ``rls_q``: its recursive least-squares form (Bradtke and
+  Barto, 1996: LSTD's solution updated per transition by Sherman-Morrison), with the greedy
+  next action of the current solution.
+
+All are pure functions over arrays (one seed's data; vmap over seeds).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from qran_jax.learn import features as feat
+
+
+class Transitions(NamedTuple):
+    """T option transitions of one seed (leading axis [T]).
+
+    Attributes:
+      s: [T, m] normalized states at the decision.
+      a: [T] int32 action index taken (held for the option's steps).
+      reward: [T] discounted reward sum over the option's steps.
+      discount: [T] gamma^k of the option's k steps; 0 where s' is terminal.
+      s_next: [T, m] the next decision state.
+      prior_next: [T] int32 the prior's (non-random) action at s'.
+      ret: [T] the Monte Carlo return from s to the episode's end (discounted).
+      mask: [T] bool, a real transition (False: padding).
+    """
+
+    s: jax.Array
+    a: jax.Array
+    reward: jax.Array
+    discount: jax.Array
+    s_next: jax.Array
+    prior_next: jax.Array
+    ret: jax.Array
+    mask: jax.Array
+
+
+CHUNK = 2048  # rows whose features are built at once while the normal equations accumulate
+
+
+def phi(cfg: feat.FeatureConfig, data: Transitions) -> jax.Array:
+    """[T, D] phi(s, a) of every transition."""
+    return jax.vmap(lambda s, a: feat.q_features(cfg, s, a))(data.s, data.a)
+
+
+def expected_next(cfg: feat.FeatureConfig, data: Transitions, epsilon: float) -> jax.Array:
+    """[T, D] E[phi(s', a')] under eq. (3)'s behaviour: the prior's action with probability
+    1 - epsilon, a uniformly random one with probability epsilon."""
+    every = jax.vmap(lambda s: feat.all_q_features(cfg, s))(data.s_next)  # [T, A, D]
+    prior = jnp.take_along_axis(every, data.prior_next[:, None, None], 1)[:, 0]
+    return (1.0 - epsilon) * prior + epsilon * every.mean(1)
+
+
+def greedy_next(cfg: feat.FeatureConfig, data: Transitions, theta: jax.Array) -> jax.Array:
+    """[T, D] phi(s', argmax_a theta . phi(s', a)) (ties to the lowest index, eq. 4)."""
+    every = jax.vmap(lambda s: feat.all_q_features(cfg, s))(data.s_next)
+    best = jnp.argmax(every @ theta, axis=-1)
+    return jnp.take_along_axis(every, best[:, None, None], 1)[:, 0]
+
+
+NextFeatures = Callable[[feat.FeatureConfig, Transitions], jax.Array]
+
+
+def accumulate(data: Transitions, part: Callable[[Transitions], tuple[jax.Array, jax.Array]],
+               chunk: int = CHUNK) -> tuple[jax.Array, jax.Array]:
+    """Sums ``part(rows) -> (matrix, vector)`` over chunks of ``chunk`` rows (padding rows
+    masked), so that no [T, D] feature array is ever held whole."""
+    t = data.mask.shape[0]
+    pad = -t % chunk
+    padded = jax.tree.map(lambda x: jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1)), data)
+    chunks = jax.tree.map(lambda x: x.reshape(-1, chunk, *x.shape[1:]), padded)
+    first = jax.tree.map(lambda x: x[0], chunks)
+    zero = jax.tree.map(jnp.zeros_like, part(first))
+
+    def body(acc, rows):
+        return jax.tree.map(jnp.add, acc, part(rows)), None
+
+    return jax.lax.scan(body, zero, chunks)[0]
+
+
+def _solve(a: jax.Array, b: jax.Array, ridge: float) -> jax.Array:
+    return jnp.linalg.solve(a + ridge * jnp.eye(a.shape[0], dtype=a.dtype), b)
+
+
+def lstdq(cfg: feat.FeatureConfig, data: Transitions, ridge: float,
+          next_features: NextFeatures) -> jax.Array:
+    """theta of the TD fixed point: (Phi^T (Phi - discount Phi') + ridge I) theta = Phi^T R.
+
+    Args:
+      cfg: the features.
+      data: the transitions (reward, discount, mask).
+      ridge: the ridge term (>= 0) added to the diagonal.
+      next_features: (cfg, rows) -> [rows, D] the evaluated policy's next features
+        (``expected_next`` with epsilon bound, ``greedy_next`` with theta bound).
+    """
+    def part(rows: Transitions):
+        x = phi(cfg, rows)
+        w = jnp.where(rows.mask[:, None], x, 0.0)
+        return w.T @ (x - rows.discount[:, None] * next_features(cfg, rows)), w.T @ rows.reward
+
+    return _solve(*accumulate(data, part), ridge)
+
+
+def behaviour_lstdq(cfg: feat.FeatureConfig, data: Transitions, ridge: float,
+                    epsilon: float) -> jax.Array:
+    """LSTDQ of eq. (3)'s behaviour policy (the prior, random actions at rate epsilon)."""
+    return lstdq(cfg, data, ridge, lambda c, rows: expected_next(c, rows, epsilon))
+
+
+def lspi(cfg: feat.FeatureConfig, data: Transitions, ridge: float, iterations: int,
+         epsilon: float) -> jax.Array:
+    """LSPI: LSTDQ of the behaviour's Q first, then ``iterations`` LSTDQ solves each of the
+    previous solution's greedy policy."""
+    theta = behaviour_lstdq(cfg, data, ridge, epsilon)
+    return jax.lax.fori_loop(0, iterations, lambda _, th: lstdq(
+        cfg, data, ridge, lambda c, rows: greedy_next(c, rows, th)), theta)
+
+
+def mc_regression(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array:
+    """theta of ridge regression of the returns: (Phi^T Phi + ridge I) theta = Phi^T G."""
+    def part(rows: Transitions):
+        x = phi(cfg, rows)
+        w = jnp.where(rows.mask[:, None], x, 0.0)
+        return w.T @ x, w.T @ rows.ret
+
+    return _solve(*accumulate(data, part), ridge)
+
+
+def behaviour_cloning(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array:
+    """theta such that theta . phi(s, a) scores action a at s: least squares of the one-hot
+    action taken on phi(s, a) of every action (per-action features: one linear score per
+    action, fitted by ridge regression); its argmax is the cloned policy."""
+    def part(rows: Transitions):
+        every = jax.vmap(lambda s: feat.all_q_features(cfg, s))(rows.s)  # [T, A, D]
+        target = jax.nn.one_hot(rows.a, cfg.n_actions, dtype=every.dtype)
+        w = jnp.where(rows.mask[:, None, None], every, 0.0)
+        return jnp.einsum("tad,tae->de", w, every), jnp.einsum("tad,ta->d", w, target)
+
+    return _solve(*accumulate(data, part), ridge)
+
+
+def online_q(cfg: feat.FeatureConfig, data: Transitions, lr: float) -> jax.Array:
+    """Watkins Q-learning over the transitions in order, one normalized LMS step each:
+    theta += lr delta phi / |phi|^2, delta = R + discount max_a' Q(s', a') - Q(s, a)."""
+    def step(theta, row):
+        s, a, r, disc, s_next, live = row
+        x = feat.q_features(cfg, s, a)
+        delta = r + disc * jnp.max(feat.all_q_features(cfg, s_next) @ theta) - x @ theta
+        return theta + jnp.where(live, lr * delta / jnp.maximum(x @ x, 1e-12), 0.0) * x, None
+
+    theta0 = jnp.zeros(feat.n_features(cfg), jnp.float32)
+    rows = (data.s, data.a, data.reward, data.discount, data.s_next, data.mask)
+    return jax.lax.scan(step, theta0, rows)[0]
+
+
+class _RLS(NamedTuple):
+    inv: jax.Array  # [D, D] (A + ridge I)^-1
+    b: jax.Array  # [D]
+
+
+def rls_q(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array:
+    """Recursive LSTDQ of the greedy policy: per transition, Sherman-Morrison's update of
+    (A + ridge I)^-1 by the rank-one term phi (phi - discount phi'_greedy)^T, with phi'_greedy
+    the next greedy features under the current solution theta = inv b."""
+    def step(c: _RLS, row):
+        s, a, r, disc, s_next, live = row
+        x = feat.q_features(cfg, s, a)
+        every = feat.all_q_features(cfg, s_next)
+        x_next = every[jnp.argmax(every @ (c.inv @ c.b))]
+        u = x - disc * x_next
+        inv_x = c.inv @ x
+        denom = 1.0 + u @ inv_x
+        inv = c.inv - jnp.outer(inv_x, u @ c.inv) / denom
+        keep = live & (jnp.abs(denom) > 1e-8)
+        return _RLS(jnp.where(keep, inv, c.inv), jnp.where(live, c.b + r * x, c.b)), None
+
+    d = feat.n_features(cfg)
+    init = _RLS(jnp.eye(d, dtype=jnp.float32) / ridge, jnp.zeros(d, jnp.float32))
+    rows = (data.s, data.a, data.reward, data.discount, data.s_next, data.mask)
+    c = jax.lax.scan(step, init, rows)[0]
+    return c.inv @ c.b
+
+
+def greedy(cfg: feat.FeatureConfig, theta: jax.Array, s: jax.Array) -> jax.Array:
+    """argmax_a theta . phi(s, a) at one state s [m] (eq. 4)."""
+    return jnp.argmax(feat.all_q_features(cfg, s) @ theta)
