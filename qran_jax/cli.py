@@ -438,8 +438,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="run only these claims (online-2m, no-bootstrap, layered-4m, "
                      "action-set, basis), studies (readings, sensitivity, variants, "
                      "action-gap; studies: all four; docs/studies.md) or positive controls "
-                     "(mountaincar, cartpole; controls: both; docs/controls.md); studies and "
-                     "controls are not run by default; the report still lists every claim")
+                     "(mountaincar, cartpole; controls: both; docs/controls.md) or the "
+                     "learnability ladder (ladder); studies, controls and the ladder are not run "
+                     "by default; the report still lists every claim")
     rep.add_argument("--root-seed", type=int, help="experiment.root_seed for every claim")
     rep.add_argument("--out", required=True, metavar="DIR", help="output directory")
     rep.add_argument("--force", action="store_true",
@@ -454,6 +455,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="start poses of the switching-line probes (the true gap's sign and "
                      "ties by |v| bin; docs/probes.md, 'Along the switching line'), run beside "
                      "claim online-2m on both profiles and sensings (default 32; 0: none)")
+    rep.add_argument("--ladder-cells", metavar="CELL[,CELL]",
+                     help="with --only ladder: run only these cells of "
+                     "configs/studies/ladder.toml (docs/studies.md, 'The ladder')")
     rep.add_argument("--strict", action="store_true",
                      help="exit 3 if a study or control part's Q-values became non-finite "
                      "(default: the report's health column says so and the exit is 0; a claim's "

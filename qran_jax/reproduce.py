@@ -144,12 +144,12 @@ def parse_ladder(only: str | None) -> bool:
 
 
 def plan_ladder(profile: str | None, root_seed: int | None, extra: Sequence[str],
-                config_dir: Path = CONFIG_DIR) -> tuple[Any, Any]:
-    """The ladder file (``configs/studies/ladder.toml``) and its claim's config with the
-    command's overrides, both checked before anything runs.
+                cells: str | None = None, config_dir: Path = CONFIG_DIR) -> tuple[Any, Any]:
+    """The ladder file (``configs/studies/ladder.toml``; only the ``cells`` named, if given)
+    and its claim's config with the command's overrides, both checked before anything runs.
 
     Raises:
-      ReproduceError: a malformed ladder file. ConfigError: a bad override.
+      ReproduceError: a malformed ladder file or an unknown cell. ConfigError: a bad override.
     """
     from qran_jax.run import config as cfg_mod
 
@@ -157,6 +157,14 @@ def plan_ladder(profile: str | None, root_seed: int | None, extra: Sequence[str]
         spec = ladder_mod.load_spec(LADDER_FILE)
     except ladder_mod.LadderError as err:
         raise ReproduceError(str(err)) from None
+    if cells is not None:
+        names = [n.strip() for n in cells.split(",")]
+        known = [c.name for c in spec.cells]
+        bad = [n for n in names if n not in known]
+        if bad:
+            raise ReproduceError(f"--ladder-cells: unknown cell {bad[0]!r}; allowed: "
+                                 f"{', '.join(known)}")
+        spec = dataclasses.replace(spec, cells=tuple(c for c in spec.cells if c.name in names))
     path = Path(config_dir) / f"{spec.config}.toml"
     if not path.is_file():
         raise ReproduceError(f"ladder: config {spec.config!r} ({path}) not found; allowed: "
@@ -709,6 +717,8 @@ def command_line(args: argparse.Namespace) -> str:
         parts += ["--root-seed", str(args.root_seed)]
     if args.only:
         parts += ["--only", args.only]
+    if getattr(args, "ladder_cells", None):
+        parts += ["--ladder-cells", args.ladder_cells]
     for item in args.set or []:
         parts += ["--set", item]
     parts += ["--out", str(args.out)]
@@ -739,8 +749,10 @@ def main(args: argparse.Namespace) -> int:
     experiments += plan_studies(studies, args.dynamics, args.profile, args.seeds,
                                 args.root_seed, args.set or [], config_dir)
     experiments += plan_controls(controls, args.seeds, args.root_seed, args.set or [])
-    ladder = (plan_ladder(args.profile, args.root_seed, args.set or [], config_dir)
-              if parse_ladder(args.only) else None)
+    ladder = (plan_ladder(args.profile, args.root_seed, args.set or [], args.ladder_cells,
+                          config_dir) if parse_ladder(args.only) else None)
+    if args.ladder_cells is not None and ladder is None:
+        raise ReproduceError("--ladder-cells: only with --only ladder")
     if args.report_only:
         if not (out / "runs").is_dir():
             raise ReproduceError(f"--report-only: {out / 'runs'} not found")

@@ -174,6 +174,40 @@ def test_tiles_q_learning_is_the_lms_step_on_the_td_target(q_form):
     assert int(qlearning.net_stats(q, net).examples) == 200
 
 
+@pytest.mark.parametrize("q_form", ["joint", "per_action"])
+def test_poly_q_learning_is_the_normalized_lms_step_on_the_td_target(q_form):
+    """qlearning.learn with poly features against a float64 NumPy loop of the same rule:
+    w_a += poly_lr (target - Q(s, a)) phi / |phi|^2, phi the monomials of 2 s - 1 (degree 2)."""
+    q = qlearning.QConfig(approximator="poly", q_form=q_form, actions=(0.0, 1.0, 2.0),
+                          state="observation", poly_degree=2, poly_lr=0.4)
+    net = qlearning.init_net(ran.RANConfig(), q, KEY, m=2)
+    w = np.zeros(np.shape(net.weights), np.float64)
+    rng = np.random.default_rng(2)
+    u = np.array([0.0, 0.5, 1.0])
+
+    def phi(s, a):  # by hand: 1, x0, x1(, x2), then the degree-2 monomials
+        x = 2 * (np.append(s, u[a]) if q_form == "joint" else s) - 1
+        exps = [e for d in range(3) for e in sorted(
+            (e for e in np.ndindex(*(3,) * len(x)) if sum(e) == d), reverse=True)]
+        return np.array([np.prod(x ** np.array(e)) for e in exps])
+
+    def q_np(s, a):
+        return w[0 if q_form == "joint" else a] @ phi(s, a)
+
+    for _ in range(100):
+        s, s2 = rng.uniform(0, 1, 2), rng.uniform(0, 1, 2)
+        a, r, term = int(rng.integers(0, 3)), float(rng.normal()), bool(rng.random() < 0.2)
+        target = r + (0.0 if term else q.gamma * max(q_np(s2, b) for b in range(3)))
+        x = phi(s, a)
+        err = target - q_np(s, a)
+        w[0 if q_form == "joint" else a] += q.poly_lr * err * x / (x @ x)
+        net, info = qlearning.learn(ran.RANConfig(), q, net, jnp.asarray(s, jnp.float32), a, r,
+                                    jnp.asarray(s2, jnp.float32), term)
+        assert float(info.td_error) == pytest.approx(err, abs=1e-4)
+    np.testing.assert_allclose(np.asarray(net.weights), w, atol=1e-4)
+    assert int(qlearning.net_stats(q, net).examples) == 100
+
+
 @pytest.mark.parametrize("sets", [
     ["qlearning.approximator='tiles'"],
     ["qlearning.q_form='per_action'", "ran.growth='fixed_grid'", "ran.grid_per_dim=9",

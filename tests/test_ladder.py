@@ -106,6 +106,17 @@ def test_a_bad_ladder_file_is_one_clear_line(tmp_path, text, message):
         ladder.load_spec(path)
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--only", "ladder", "--ladder-cells", "poly1-mc,nope"], "unknown cell 'nope'; allowed: "),
+    (["--ladder-cells", "poly1-mc"], "--ladder-cells: only with --only ladder"),
+])
+def test_bad_ladder_cells_are_one_line(tmp_path, capsys, args, message):
+    assert cli.main(["reproduce", "--out", str(tmp_path / "o"), "--no-compile-cache",
+                     *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and not (tmp_path / "o").exists()
+
+
 def test_the_shipped_ladder_file_loads():
     spec = ladder.load_spec(reproduce.LADDER_FILE)
     assert len(spec.cells) > 50 and {c.estimator for c in spec.cells} == set(ladder.ESTIMATORS)

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax.base.validate import check_choice, check_int, check_range
-from qran_jax.learn import mlp_q, ran, tiles
+from qran_jax.learn import mlp_q, poly_q, ran, tiles
 
 PRIORS = ("linear", "ran", "none")
 EPSILON_DECAYS = ("constant", "literal", "exponential")
@@ -34,7 +34,7 @@ TIMEOUTS = ("bootstrap", "terminal")
 Q_FORMS = ("joint", "per_action")
 # the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
 STATES = ("alpha_beta", "alpha_beta_p", "observation")
-APPROXIMATORS = ("ran", "mlp", "tiles")
+APPROXIMATORS = ("ran", "mlp", "tiles", "poly")
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
 RANGE_TOL = 0.01
@@ -71,7 +71,9 @@ class QConfig:
         coding, ``tiles``: a linear Q over ``tile_tilings`` offset grids of ``tile_per_dim``
         tiles per state dimension, one LMS step of ``tile_lr`` per transition; per action,
         a weight vector of each action's; joint, the action feature u tiled as one more
-        dimension).
+        dimension) or "poly" (beyond the paper, issue 30: a linear Q over the monomials of
+        x = 2 s - 1 up to ``poly_degree``, ``poly_q``; degree 1 per action is the prior's own
+        policy class; one normalized LMS step of ``poly_lr`` per transition).
       mlp_hidden: hidden layer sizes of the MLP (static).
       mlp_lr: the MLP optimizer's step size.
       mlp_optimizer: "adam" or "sgd" (optax).
@@ -80,6 +82,8 @@ class QConfig:
       tile_hash: 0 for dense features, else the size of the hashed table (static).
       tile_lr: the tile coder's total step size alpha, shared by its tilings (0.5: 0.5 / 8 per
         tiling, Fig. 10.2's best).
+      poly_degree: the poly features' highest total degree, 1 to 3 (static).
+      poly_lr: the poly features' normalized LMS step (1 moves Q(s, a) onto the target).
       advantage: beyond the paper (issue 24): Baird's advantage learning, the action-gap
         increasing operator of Bellemare et al. (2016): the target of eq. (5) minus
         ``advantage * (max_u Q(s, u) - Q(s, a))``; 0 is Q-learning (the paper). Static: 0
@@ -118,6 +122,8 @@ class QConfig:
     tile_per_dim: int = 8
     tile_hash: int = 0
     tile_lr: float = 0.5
+    poly_degree: int = 1
+    poly_lr: float = 0.1
     advantage: float = 0.0
     clip_targets: bool = False
     double: bool = False
@@ -151,6 +157,8 @@ class QConfig:
         check_int(own, "tile_per_dim", self.tile_per_dim, 1, 1024)
         check_int(own, "tile_hash", self.tile_hash, 0, 2**26)
         check_range(own, "tile_lr", self.tile_lr, 0.0, 2.0, lo_open=True)
+        check_int(own, "poly_degree", self.poly_degree, 1, 3)
+        check_range(own, "poly_lr", self.poly_lr, 0.0, 2.0, lo_open=True)
         check_range(own, "advantage", self.advantage, 0.0, 1.0)
         check_range(own, "fallback_margin", self.fallback_margin, 0.0, 1e6)
         check_int(own, "decision_period", self.decision_period, 1, 1000)
@@ -158,10 +166,12 @@ class QConfig:
 
 jax.tree_util.register_dataclass(
     QConfig,
-    data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr", "fallback_margin"],
+    data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr", "poly_lr",
+                 "fallback_margin"],
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
                  "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
-                 "tile_tilings", "tile_per_dim", "tile_hash", "advantage", "clip_targets",
+                 "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "advantage",
+                 "clip_targets",
                  "double", "decision_period"],
 )
 
@@ -183,7 +193,7 @@ class NetStats(NamedTuple):
     saturated: jax.Array
 
 
-QNet = ran.RANState | mlp_q.MLPState | tiles.TileState
+QNet = ran.RANState | mlp_q.MLPState | tiles.TileState | poly_q.PolyState
 
 
 def exploration_rate(config: QConfig, n: jax.Array) -> jax.Array:
@@ -304,6 +314,8 @@ def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array,
                           config.mlp_optimizer)
     if config.approximator == "tiles":
         return tiles.init(tile_config(config, input_dim(config, m)), out)
+    if config.approximator == "poly":
+        return poly_q.init(input_dim(config, m), config.poly_degree, out)
     net = _init_ran(ran_config, config, m)
     if config.q_form == "joint":
         return net
@@ -327,6 +339,11 @@ def q_values(ran_config: ran.RANConfig, net: QNet, config: QConfig, s: jax.Array
             return tiles.apply(tile_config(config, s.shape[-1]), net, s)
         xs = _joint_inputs(config, s, jnp.float32)
         return jax.vmap(lambda x: tiles.apply(tile_config(config, x.shape[-1]), net, x)[0])(xs)
+    if config.approximator == "poly":
+        if config.q_form == "per_action":
+            return poly_q.apply(net, s, config.poly_degree)
+        xs = _joint_inputs(config, s, jnp.float32)
+        return jax.vmap(lambda x: poly_q.apply(net, x, config.poly_degree)[0])(xs)
     if config.approximator == "mlp":
         if config.q_form == "per_action":
             return mlp_q.apply(net.params, s)
@@ -362,13 +379,15 @@ def td_target(
 def _fit_sample(ran_config: ran.RANConfig, config: QConfig, net: QNet, s: jax.Array,
                 action: jax.Array, target: jax.Array) -> tuple[QNet, LearnInfo]:
     """The network's step toward Q^t(s, a) (eqs. 6-10 for a RAN; one optax step for an MLP;
-    one LMS step of the tiles)."""
-    if config.approximator in ("mlp", "tiles"):
+    one LMS step of the tiles or the poly features)."""
+    if config.approximator in ("mlp", "tiles", "poly"):
         joint = config.q_form == "joint"
         x = _joint_inputs(config, s, jnp.float32)[action] if joint else s
         head = 0 if joint else action
         if config.approximator == "mlp":
             net, err = mlp_q.update(net, x, target, head, config.mlp_optimizer, config.mlp_lr)
+        elif config.approximator == "poly":
+            net, err = poly_q.update(net, x, target, head, config.poly_lr, config.poly_degree)
         else:
             net, err = tiles.update(tile_config(config, x.shape[-1]), net, x, target, head,
                                     config.tile_lr)
