@@ -455,6 +455,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="start poses of the switching-line probes (the true gap's sign and "
                      "ties by |v| bin; docs/probes.md, 'Along the switching line'), run beside "
                      "claim online-2m on both profiles and sensings (default 32; 0: none)")
+    rep.add_argument("--no-learners", dest="learners", action="store_false",
+                     help="skip the ladder's in_claims learners (configs/studies/ladder.toml) "
+                     "beside claims online-2m and layered-4m")
     rep.add_argument("--ladder-cells", metavar="CELL[,CELL]",
                      help="with --only ladder: run only these cells of "
                      "configs/studies/ladder.toml (docs/studies.md, 'The ladder')")

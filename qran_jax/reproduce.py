@@ -611,6 +611,23 @@ def run_line(experiments: Sequence[Experiment], runs_dir: Path, trajectories: in
             switching_line.run(e.name, config_of, runs_dir, trajectories, LINE_STATES)
 
 
+def learner_claims() -> dict[str, Any]:
+    """The claims beside which the ladder's ``in_claims`` learners run, with the paper's Q-RAN
+    numbers their rows are judged against."""
+    return {"online-2m": claims_mod.PAPER_QRAN_2M, "layered-4m": claims_mod.PAPER_QRAN_4M}
+
+
+def run_learners(experiments: Sequence[Experiment], runs_dir: Path) -> None:
+    """The ladder file's ``in_claims`` cells on each of ``learner_claims()``'s configs (its
+    seeds, root seed and shared poses): ``runs_dir/learner-<run>-<cell>/ladder.json``."""
+    spec = ladder_mod.load_spec(LADDER_FILE)
+    for e in experiments:
+        if e.study is None and e.claim in learner_claims() and spec.in_claims:
+            cfg = e.config
+            ladder_mod.run(ladder_mod.claim_spec(spec, cfg.experiment.eval_poses), cfg,
+                           runs_dir, cfg.experiment.seeds, prefix=f"learner-{e.name}-")
+
+
 def headroom_docs(runs_dir: Path, label: str | None = None) -> list[dict[str, Any]]:
     """The ``improve.json`` documents ``run_headroom`` wrote (those of ``label`` if given),
     sorted by label and decision period."""
@@ -634,6 +651,13 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
             runs[claim] = results_mod.load_run(path) if (path / "metrics.npz").is_file() else None
         for claim in claims_mod.CLAIM_IDS:
             res = claim_analyses.analyze(claim, runs, dyn)
+            if res.run and claim in learner_claims():
+                docs = ladder_mod.load(runs_dir, prefix=f"learner-{res.run}-")
+                rows, notes = claim_analyses.learner_rows(docs, learner_claims()[claim])
+                res.rows += rows
+                res.notes += notes
+                if docs and res.measured is not None:
+                    res.measured["learner"] = docs[0]
             run = runs[claim]
             if run is not None:
                 res.figures = make_figures(claim, run, runs, fig_dir)
@@ -773,6 +797,8 @@ def main(args: argparse.Namespace) -> int:
                          args.headroom_poses)
         if args.line_trajectories > 0:
             run_line(experiments, out / "runs", args.line_trajectories, config_dir)
+        if args.learners:
+            run_learners(experiments, out / "runs")
         if ladder is not None:
             (out / "runs").mkdir(parents=True, exist_ok=True)
             ladder_mod.run(*ladder, out / "runs", args.seeds or ladder_mod.SEEDS)

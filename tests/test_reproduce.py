@@ -26,6 +26,7 @@ from qran_jax.viz import plots
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper"
 TINY = ["--seeds", "2", "--profile", "plain", "--no-compile-cache", "--line-trajectories", "0",
+        "--no-learners",
         "--set", "env.sensing=ideal", "--set", "experiment.train_episodes=3",
         "--set", "experiment.eval_poses=2", "--set", "experiment.trajectory_seeds=1",
         "--set", "ran.capacity=16", "--set", "env.t_max=120", "--set", "env.start_distance_m=0.6",
@@ -237,6 +238,34 @@ def test_switching_line_section_from_the_claims_config(tiny, tmp_path, monkeypat
         "## Verdicts")[0]  # the headline states the measurement
     rep = json.loads((out / "report.json").read_text())
     assert len(rep["switching_line"]) == len(docs) and "config" not in rep["switching_line"][0]
+
+
+def test_a_ladder_learner_beside_the_claim_gets_rows_a_note_and_the_headline(tiny, tmp_path,
+                                                                             monkeypatch):
+    ladder_file = tmp_path / "ladder.toml"
+    ladder_file.write_text('[ladder]\nconfig = "online-2m"\nin_claims = ["p1"]\n'
+                           '[[ladder.cells]]\nname = "p1"\nestimator = "mc"\nepisodes = 2\n'
+                           '[[ladder.cells]]\nname = "other"\n')
+    monkeypatch.setattr(reproduce, "LADDER_FILE", ladder_file)
+    out = tmp_path / "out"
+    shutil.copytree(tiny, out)
+    sets = [TINY[i + 1] for i, a in enumerate(TINY) if a == "--set"]
+    experiments = reproduce.plan(["online-2m"], "kinematic", "plain", 2, None, sets)
+    reproduce.run_learners(experiments, out / "runs")
+    (doc_path,) = (out / "runs").glob("learner-*/ladder.json")
+    assert doc_path.parent.name == "learner-online-2m-p1"
+    doc = json.loads(doc_path.read_text())
+    assert doc["seeds"] == 2 and doc["eval_poses"] == 2  # the claim's own seeds and poses
+    _no_training(monkeypatch)
+    assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--report-only",
+                     "--out", str(out)]) == 0
+    text = (out / "REPORT.md").read_text()
+    section = text.split("## 1. ")[1].split("## 2. ")[0]
+    assert "| p1: success rate (paper: Q-RAN's) | 10/10" in section
+    assert "Beyond the paper, p1 (poly degree 1 features, mc, 2 episodes" in section
+    assert ("Beyond the paper, **p1** (poly degree 1 features" in text.split("## Verdicts")[0]
+            and "it departs from the paper in a linear Q on polynomial features" in text)
+    assert "| p1:" not in text.split("## Verdicts")[1].split("## The rule")[0]  # not primary
 
 
 @pytest.mark.parametrize("figure", [f for f in plots.FIGURES if f != "sweep"])

@@ -285,6 +285,32 @@ def behaviour_rows(run: RunData, c: int, which: str, paper_qran: PaperResult | N
            "does not account for the paper's effect here."))
 
 
+def learner_rows(docs: Sequence[Mapping[str, Any]], paper_qran: PaperResult
+                 ) -> tuple[list[Row], list[str]]:
+    """The ladder's learners run beside the claim (``ladder.json`` documents of its config,
+    its seeds and shared poses; beyond the paper): success and steps against the paper's Q-RAN
+    by the rule that judges Q-RAN's own rows (not primary), and a note per learner with its
+    paired differences against the linear controller and the behaviour policy."""
+    rows, notes = [], []
+    for d in docs:
+        name, r, st = d["cell"]["name"], d["learned"]["rate"], d["learned"]["steps"]
+        rows += [dataclasses.replace(row, primary=False) for row in (
+            _match_rate_row(f"{name}: success rate (paper: Q-RAN's)", r, paper_qran),
+            _match_steps_row(f"{name}: steps to the goal (paper: Q-RAN's)", st, paper_qran))]
+        vl, vb = d["vs_linear"], d["vs_behaviour"]
+        notes.append(
+            f"Beyond the paper, {name} ({d['description']}; docs/studies.md, 'The ladder') "
+            f"docks {fmt_rate(r)} in {fmt_steps(st)} steps from the same shared poses: against "
+            f"the linear controller {fmt(vl['rate']['diff'], '+.3f')} "
+            f"{fmt_ci(vl['rate']['ci'], '+.3f')} in success and "
+            f"{fmt(vl['steps']['diff'], '+.0f')} {fmt_ci(vl['steps']['ci'], '+.0f')} steps, "
+            f"against the behaviour policy {fmt(vb['rate']['diff'], '+.3f')} "
+            f"{fmt_ci(vb['rate']['ci'], '+.3f')} and {fmt(vb['steps']['diff'], '+.0f')} "
+            f"{fmt_ci(vb['steps']['ci'], '+.0f')} (paired, its own episodes; the behaviour and "
+            "the data are eq. (3) over the linear prior).")
+    return rows, notes
+
+
 def labelled_behaviour_rows(run: RunData, conditions: Sequence[tuple[str, int]],
                             which: str = "linear_discrete") -> list[Row]:
     """``behaviour_rows`` (without the paper, which has no numbers for these conditions) for

@@ -48,7 +48,8 @@ from qran_jax.tasks.docking.controllers import ControllerParams
 
 ESTIMATORS = ("online", "rls", "lstdq", "lspi", "mc", "bc")
 CELL_KEYS = ("name", "features", "degree", "estimator", "episodes", "hold", "epsilon")
-SPEC_KEYS = ("about", "config", "ridge", "lr", "lspi_iterations", "eval_poses", "cells")
+SPEC_KEYS = ("about", "config", "ridge", "lr", "lspi_iterations", "eval_poses", "in_claims",
+             "cells")
 # fold_in tags of the ladder's streams
 COLLECT, EVAL_NOISE, EXPLORE = 11, 12, 13
 REACH = 0.95  # a seed "reaches the behaviour policy" at this share of its poses' successes
@@ -107,6 +108,7 @@ class LadderSpec:
     lr: float = 0.1
     lspi_iterations: int = 10
     eval_poses: int = 16
+    in_claims: tuple[str, ...] = ()
 
 
 def load_spec(path: str | Path) -> LadderSpec:
@@ -142,7 +144,19 @@ def load_spec(path: str | Path) -> LadderSpec:
     rest = {k: v for k, v in table.items() if k not in ("cells",)}
     if "config" not in rest:
         raise LadderError(f"{path}: [ladder] needs config (the claim config of the task)")
+    rest["in_claims"] = tuple(rest.get("in_claims", ()))
+    bad = [n for n in rest["in_claims"] if n not in names]
+    if bad:
+        raise LadderError(f"{path}: [ladder] in_claims names no cell {bad[0]!r}; allowed: "
+                          f"{', '.join(names)}")
     return LadderSpec(cells=tuple(cells), **rest)
+
+
+def claim_spec(spec: LadderSpec, eval_poses: int) -> LadderSpec:
+    """The cells ``in_claims`` names, evaluated from a claim's ``eval_poses`` shared poses."""
+    return dataclasses.replace(spec, cells=tuple(c for c in spec.cells
+                                                 if c.name in spec.in_claims),
+                               eval_poses=eval_poses)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -407,10 +421,11 @@ def _write(path: Path, doc: Mapping[str, Any]) -> None:
         Path(tmp).write_text(json.dumps(doc, indent=2, default=float))
 
 
-def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None) -> None:
+def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None,
+        prefix: str = "ladder-") -> None:
     """Every cell of ``spec`` on ``seeds`` seeds of ``cfg`` (the claim config, resolved):
-    ``runs_dir/ladder-<cell>/ladder.json``. The data are collected once per (epsilon, H) at the
-    largest episode count asked for and shared by the cells (their first E episodes)."""
+    ``runs_dir/<prefix><cell>/ladder.json``. The data are collected once per (epsilon, H) at
+    the largest episode count asked for and shared by the cells (their first E episodes)."""
     stream = stream or sys.stderr
     root = jax.random.key(cfg.experiment.root_seed)
     seed_keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.arange(seeds))
@@ -440,10 +455,12 @@ def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None) -> 
                       if cell.features == "poly" and cell.degree == 1 else None)
             doc = {**cell_result(cell, outcome("learned", fcfg, thetas, cell.hold), base,
                                  linear, sign_agreement(fcfg, thetas, *probe), angles),
+                   "description": describe(dataclasses.asdict(cell)),
+                   "departures": departures(dataclasses.asdict(cell)),
                    "seeds": seeds, "eval_poses": spec.eval_poses, "profile": cfg.env_profile,
                    "sensing": cfg.env.sensing, "start_distance_m": cfg.env.start_distance_m,
                    "wall_s": round(time.perf_counter() - t1, 2)}
-            _write(runs_dir / f"ladder-{cell.name}" / "ladder.json", doc)
+            _write(runs_dir / f"{prefix}{cell.name}" / "ladder.json", doc)
             r = doc["learned"]["rate"]
             print(f"[ladder {cell.name}] greedy {r['rate']:.3f} [{r['ci'][0]:.3f}, "
                   f"{r['ci'][1]:.3f}] (behaviour {doc['behaviour']['rate']['rate']:.3f}, "
@@ -459,9 +476,12 @@ def _by_data(cells: Sequence[Cell]) -> dict[tuple[float, int], list[Cell]]:
     return groups
 
 
-def load(runs_dir: Path, order: Sequence[str] = ()) -> list[dict[str, Any]]:
-    """The ``ladder.json`` documents under ``runs_dir`` (in ``order`` of cell names first)."""
-    docs = [json.loads(p.read_text()) for p in sorted(runs_dir.glob("ladder-*/ladder.json"))]
+def load(runs_dir: Path, order: Sequence[str] = (), prefix: str = "ladder-"
+         ) -> list[dict[str, Any]]:
+    """The ``ladder.json`` documents of ``runs_dir/<prefix>*`` (in ``order`` of cell names
+    first)."""
+    docs = [json.loads(p.read_text())
+            for p in sorted(runs_dir.glob(f"{prefix}*/ladder.json"))]
     rank = {n: i for i, n in enumerate(order)}
     return sorted(docs, key=lambda d: (rank.get(d["cell"]["name"], len(rank)),
                                        d["cell"]["name"]))
@@ -515,7 +535,7 @@ def summary(res: LadderResult) -> str:
     if res.cheapest is not None:
         c = res.cheapest
         text += (f"the cheapest learner whose greedy success reaches {BAR:g} (lower bound) is "
-                 f"**{c['cell']['name']}** ({_describe(c['cell'])}): "
+                 f"**{c['cell']['name']}** ({describe(c['cell'])}): "
                  f"{c['learned']['rate']['rate']:.3f} {_ci(c['learned']['rate']['ci'])}.")
     else:
         text += (f"no learner's greedy success reaches {BAR:g} (lower bound); the best is "
@@ -537,8 +557,26 @@ def _ci(ci: Sequence[float]) -> str:
     return f"[{ci[0]:.3f}, {ci[1]:.3f}]"
 
 
-def _describe(cell: Mapping[str, Any]) -> str:
+def describe(cell: Mapping[str, Any]) -> str:
     feats = (f"poly degree {cell['degree']}" if cell["features"] == "poly" else
              "grid V + poly-1 A" if cell["features"] == "dueling" else cell["features"])
     return (f"{feats} features, {cell['estimator']}, {cell['episodes']} episodes, "
             f"H = {cell['hold']}, epsilon {cell['epsilon']:g}")
+
+
+def departures(cell: Mapping[str, Any]) -> str:
+    """What a ladder cell departs from the paper's Q-RAN in, as text."""
+    feats = {"poly": f"a linear Q on polynomial features of degree {cell['degree']} (global) "
+             "instead of the RAN", "grid": "a fixed RBF grid instead of the growing RAN",
+             "tiles": "tile coding instead of the RAN",
+             "dueling": "a dueling grid-plus-poly Q instead of the RAN"}[cell["features"]]
+    est = {"online": "online Q-learning by normalized LMS instead of the RAN's update",
+           "rls": "recursive least-squares TD instead of the RAN's update",
+           "lstdq": "a closed-form LSTDQ fit of the behaviour's Q instead of online TD steps",
+           "lspi": "LSPI (least-squares policy iteration) instead of online TD steps",
+           "mc": "a least-squares fit of Monte Carlo returns instead of TD targets",
+           "bc": "imitation of the behaviour's actions instead of Q-learning"}[cell["estimator"]]
+    out = [feats, est]
+    if cell["hold"] != 1:
+        out.append(f"decisions held {cell['hold']} steps")
+    return "; ".join(out)

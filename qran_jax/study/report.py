@@ -470,6 +470,11 @@ def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any
                     "no learner captures the behaviour policy, let alone the headroom above it."))
     else:
         text += " No learner study was run in this report (`--only studies`)."
+    if "learner" in m:
+        d = m["learner"]
+        text += (f" Beyond the paper, **{d['cell']['name']}** ({d['description']}) docks "
+                 f"{_docks(d['learned'])} from the same poses after the same 23 episodes of "
+                 f"eq. (3)'s behaviour: it departs from the paper in {d['departures']}.")
     if line:
         text += " " + mechanism(line)
     return [text, ""]
