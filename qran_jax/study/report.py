@@ -423,7 +423,7 @@ def render_ladder(section: LadderSection) -> list[str]:
            "share of the behaviour's own states (issue 29's probe, 4 rollouts, resolved signs "
            "only) where the learned gap's sign against the prior's action is the true one. "
            "'Line angle': poly-1's learned switching line against the prior's (0° the same).",
-           "", f"**{ladder_mod.summary(res)}**", "",
+           "", ladder_mod.summary(res), "",
            f"References on the same poses: behaviour policy "
            f"{fmt(d0['behaviour']['rate']['rate'])} {fmt_ci(d0['behaviour']['rate']['ci'])} in "
            f"{fmt(d0['behaviour']['steps']['mean'], '.0f')} steps; linear controller "

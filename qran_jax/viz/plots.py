@@ -663,47 +663,75 @@ def line_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
     return fig
 
 
-def ladder_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
-    """Greedy success against the episodes of data (log x), a line per features and estimator
-    at H = 1 and Table I's epsilon, with 95 % intervals; the behaviour policy and the linear
-    controller as bands (the same poses and noise keys). Cells of another H or epsilon are
-    drawn as single hollow points beside the line of their features and estimator."""
-    fig = Figure(figsize=(10.5, 5.6), layout="constrained")
-    ax = fig.subplots()
-    lines: dict[tuple[str, int, str], list[Mapping[str, Any]]] = {}
+def _feature_label(cell: Mapping[str, Any]) -> str:
+    return f"poly{cell['degree']}" if cell["features"] == "poly" else cell["features"]
+
+
+def _ladder_line(ax, docs, x_key, key_of, colours, refs=True):
+    """Success against ``x_key`` of the cells, a line per ``key_of(cell)``, 95 % intervals."""
+    groups: dict[str, list[Mapping[str, Any]]] = {}
     for d in docs:
-        c = d["cell"]
-        lines.setdefault((c["features"], c["degree"], c["estimator"]), []).append(d)
-    cmap = matplotlib.colormaps["tab20"]
-    for i, ((f, deg, est), group) in enumerate(sorted(lines.items())):
-        colour = cmap(i % 20)
-        label = f"{f}{deg if f == 'poly' else ''} {est}"
-        main = sorted((d for d in group if d["cell"]["hold"] == 1
-                       and d["cell"]["epsilon"] == 0.2), key=lambda d: d["cell"]["episodes"])
-        for pts, style in ((main, dict(marker="o", linestyle="-")),
-                           ([d for d in group if d not in main],
-                            dict(marker="s", linestyle="none", markerfacecolor="none"))):
-            if not pts:
-                continue
-            x = np.array([d["cell"]["episodes"] for d in pts], float)
-            x = x * (1.0 + 0.03 * (i - len(lines) / 2) / max(len(lines), 1))  # de-overlap
-            y = np.array([d["learned"]["rate"]["rate"] for d in pts])
-            lo = np.array([d["learned"]["rate"]["ci"][0] for d in pts])
-            hi = np.array([d["learned"]["rate"]["ci"][1] for d in pts])
-            ax.errorbar(x, y, yerr=[y - lo, hi - y], color=colour, capsize=2, **style,
-                        label=label if style["linestyle"] == "-" or not main else None)
+        groups.setdefault(key_of(d["cell"]), []).append(d)
+    for i, (label, group) in enumerate(sorted(groups.items())):
+        group = sorted(group, key=lambda d: d["cell"][x_key])
+        x = np.array([d["cell"][x_key] for d in group], float)
+        y, lo, hi = (np.array([v for v in vals]) for vals in zip(*[
+            (d["learned"]["rate"]["rate"], *d["learned"]["rate"]["ci"]) for d in group],
+            strict=True))
+        ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=label,
+                    color=colours(i % 20))
     for key, name, colour in (("behaviour", "behaviour policy", "black"),
-                              ("linear", "linear controller, eq. (15)", "tab:green")):
+                              ("linear", "linear controller", "tab:green")):
         r = docs[0][key]["rate"]
         ax.axhspan(r["ci"][0], r["ci"][1], color=colour, alpha=0.12)
-        ax.axhline(r["rate"], color=colour, linestyle="--", label=name)
-    ax.set_xscale("log")
-    ax.set_xlabel("episodes of eq. (3)'s behaviour in the data (log scale)")
-    ax.set_ylabel("greedy success rate")
+        ax.axhline(r["rate"], color=colour, linestyle="--", label=name if refs else None)
     ax.set_ylim(-0.03, 1.03)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7)
+
+
+def ladder_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
+    """The ladder in three panels: greedy success of every features x estimator cell at the
+    paper's budget (23 episodes, H = 1, epsilon 0.2) as a table of colours; against the episodes
+    of data (log x) for the cells run at several; and against the decision period H."""
+    fig = Figure(figsize=(14.0, 4.8), layout="constrained")
+    heat, eps_ax, hold_ax = fig.subplots(1, 3, width_ratios=(1.25, 1.0, 1.0))
+    base = [d for d in docs if d["cell"]["episodes"] == 23 and d["cell"]["hold"] == 1
+            and d["cell"]["epsilon"] == 0.2]
+    rows = sorted({_feature_label(d["cell"]) for d in base},
+                  key=lambda f: ("poly1", "poly2", "poly3", "dueling", "grid", "tiles").index(f))
+    cols = [e for e in ("online", "rls", "lstdq", "lspi", "mc", "bc")
+            if any(d["cell"]["estimator"] == e for d in base)]
+    grid = np.full((len(rows), len(cols)), np.nan)
+    for d in base:
+        grid[rows.index(_feature_label(d["cell"])), cols.index(d["cell"]["estimator"])] = \
+            d["learned"]["rate"]["rate"]
+    heat.imshow(grid, vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
+    for (i, j), v in np.ndenumerate(grid):
+        if np.isfinite(v):
+            heat.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=9,
+                      color="black" if v > 0.6 else "white")
+    heat.set_xticks(range(len(cols)), cols)
+    heat.set_yticks(range(len(rows)), rows)
+    heat.set_title("greedy success after 23 episodes (H = 1, epsilon 0.2)", fontsize=9)
+    cmap = matplotlib.colormaps["tab20"]
+    multi = {(_feature_label(d["cell"]), d["cell"]["estimator"]) for d in docs
+             if d["cell"]["episodes"] != 23}
+    _ladder_line(eps_ax, [d for d in docs if d["cell"]["hold"] == 1
+                          and d["cell"]["epsilon"] == 0.2
+                          and (_feature_label(d["cell"]), d["cell"]["estimator"]) in multi],
+                 "episodes", lambda c: f"{_feature_label(c)} {c['estimator']}", cmap)
+    eps_ax.set_xscale("log")
+    eps_ax.set_xlabel("episodes of eq. (3)'s behaviour in the data")
+    eps_ax.set_ylabel("greedy success rate")
+    held = {(_feature_label(d["cell"]), d["cell"]["estimator"]) for d in docs
+            if d["cell"]["hold"] != 1}
+    _ladder_line(hold_ax, [d for d in docs if d["cell"]["episodes"] == 23
+                           and d["cell"]["epsilon"] == 0.2
+                           and (_feature_label(d["cell"]), d["cell"]["estimator"]) in held],
+                 "hold", lambda c: f"{_feature_label(c)} {c['estimator']}", cmap, refs=False)
+    hold_ax.set_xlabel("decision period H (steps each choice is held)")
+    fig.suptitle(title, fontsize=10)
     return fig
 
 

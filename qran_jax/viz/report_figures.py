@@ -227,7 +227,7 @@ def ladder_figure(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> str:
     d0 = docs[0]
     fig = plots.ladder_figure(docs, f"the learnability ladder: greedy success ({d0['seeds']} "
                               f"seeds x {d0['eval_poses']} poses, {d0['profile']} profile, "
-                              f"{d0['sensing']} sensing, {d0['start_distance_m']:g} m; hollow: "
-                              "another H or epsilon)")
+                              f"{d0['sensing']} sensing, {d0['start_distance_m']:g} m; 95 % "
+                              "intervals)")
     path = plots.save(fig, fig_dir / "ladder.png")
     return f"{fig_dir.name}/{path.name}"
