@@ -13,8 +13,14 @@ not available, it is the growth of the process's peak resident set (``ru_maxrss`
 span, which includes the compiler's own memory. The JSON says which was used
 (``memory_source``). ``state_bytes`` is the size of the network buffers alone, for comparison.
 
+Both bases (``--bases gaussian quadratic``) at the same capacities give the cost of one basis
+function per update side by side: every update computes all ``capacity`` padded slots, so
+"ns per slot" (time per update / capacity) is the cost per neuron-step at equal neurons, the
+number the basis claim's speed argument (eq. 13, Section III) is about.
+
 Usage:
   python experiments/bench_ran.py                 # full: capacities 256/1024/4096, batch 1/256
+  python experiments/bench_ran.py --bases gaussian quadratic --capacities 128 512 --batches 64
   python experiments/bench_ran.py --quick         # a short stream and 2 repeats
   python experiments/bench_ran.py --out PATH.json
 """
@@ -42,7 +48,8 @@ DEFAULT_OUT = REPO / "experiments" / "results" / "bench_ran.json"
 HPARAMS = dict(input_dim=3, eta0=0.05, tau=100.0, d_min=0.1, d_max=0.7, err_threshold=0.15)
 
 
-def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: float) -> dict:
+def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: float,
+          basis: str = "gaussian") -> dict:
     """Runs one configuration in this process and returns its measurements."""
     import jax
     import jax.numpy as jnp
@@ -55,7 +62,7 @@ def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: fl
     stats = dev.memory_stats() if hasattr(dev, "memory_stats") else None
     use_device_mem = bool(stats) and "peak_bytes_in_use" in stats
 
-    cfg = ran.RANConfig(capacity=capacity, **HPARAMS)
+    cfg = ran.RANConfig(capacity=capacity, basis=basis, **HPARAMS)
     rng = np.random.default_rng(0)
     xs = rng.uniform(0.0, 1.0, (samples, batch, cfg.input_dim)).astype(np.float32)
     ys = (
@@ -102,6 +109,7 @@ def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: fl
     updates = batch * samples
     counts = np.asarray(out.count).reshape(-1)
     return dict(
+        basis=basis,
         capacity=capacity,
         batch=batch,
         samples=samples,
@@ -122,15 +130,17 @@ def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: fl
 
 def table(rows: list[dict]) -> str:
     head = (
-        "| capacity | batch | updates/s (best) | updates/s (median) | us / scan step (best) "
-        "| compile s | peak mem | state buffers |"
+        "| basis | capacity | batch | updates/s (best) | updates/s (median) | us / scan step "
+        "(best) | ns per slot | compile s | peak mem | state buffers |"
     )
-    lines = [head, "|" + "---|" * 8]
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
         step_us = 1e6 * r["best_s"] / r["samples"]
+        per_slot = 1e9 / r["updates_per_s_best"] / r["capacity"]
         lines.append(
-            f"| {r['capacity']} | {r['batch']} | {r['updates_per_s_best']:,.0f} "
-            f"| {r['updates_per_s_median']:,.0f} | {step_us:,.1f} | {r['compile_s']:.2f} "
+            f"| {r.get('basis', 'gaussian')} | {r['capacity']} | {r['batch']} "
+            f"| {r['updates_per_s_best']:,.0f} | {r['updates_per_s_median']:,.0f} "
+            f"| {step_us:,.1f} | {per_slot:.2f} | {r['compile_s']:.2f} "
             f"| {fmt_bytes(r['peak_mem_bytes'])} | {fmt_bytes(r['state_bytes'])} |"
         )
     return "\n".join(lines)
@@ -142,17 +152,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--quick", action="store_true", help="200-sample stream, 2 repeats")
     p.add_argument("--capacities", type=int, nargs="+", default=[256, 1024, 4096])
     p.add_argument("--batches", type=int, nargs="+", default=[1, 256])
+    p.add_argument("--bases", nargs="+", default=["gaussian"], choices=["gaussian", "quadratic"],
+                   help="RAN bases to measure side by side (default gaussian)")
     p.add_argument("--samples", type=int, default=None, help="stream length (default 2000)")
     p.add_argument("--repeats", type=int, default=None, help="timed repeats (default 5)")
     p.add_argument("--max-seconds", type=float, default=60.0,
                    help="stop repeating a configuration after this much timed run (>= 2 repeats)")
-    p.add_argument("--_child", nargs=5, metavar=("CAP", "BATCH", "N", "REPEATS", "MAXS"),
+    p.add_argument("--_child", nargs=6, metavar=("CAP", "BATCH", "N", "REPEATS", "MAXS", "BASIS"),
                    help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
     if args._child:
         cap, batch, n, reps = (int(v) for v in args._child[:4])
-        print(json.dumps(child(cap, batch, n, reps, float(args._child[4]))))
+        print(json.dumps(child(cap, batch, n, reps, float(args._child[4]), args._child[5])))
         return
 
     samples = args.samples or (200 if args.quick else 2000)
@@ -164,16 +176,18 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for batch in args.batches:
         for cap in args.capacities:
-            cmd = [sys.executable, __file__, "--_child", str(cap), str(batch), str(samples),
-                   str(repeats), str(args.max_seconds)]
-            res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
-            if res.returncode != 0:
-                sys.stderr.write(res.stderr)
-                raise SystemExit(f"capacity {cap} batch {batch} failed")
-            row = json.loads(res.stdout.strip().splitlines()[-1])
-            rows.append(row)
-            print(f"  capacity {cap:5d} batch {batch:4d}: {row['updates_per_s_best']:12,.0f} "
-                  f"updates/s (best), peak {fmt_bytes(row['peak_mem_bytes'])}", flush=True)
+            for basis in args.bases:
+                cmd = [sys.executable, __file__, "--_child", str(cap), str(batch), str(samples),
+                       str(repeats), str(args.max_seconds), basis]
+                res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+                if res.returncode != 0:
+                    sys.stderr.write(res.stderr)
+                    raise SystemExit(f"{basis} capacity {cap} batch {batch} failed")
+                row = json.loads(res.stdout.strip().splitlines()[-1])
+                rows.append(row)
+                print(f"  {basis:9s} capacity {cap:5d} batch {batch:4d}: "
+                      f"{row['updates_per_s_best']:12,.0f} updates/s (best), peak "
+                      f"{fmt_bytes(row['peak_mem_bytes'])}", flush=True)
     print()
     print(table(rows))
     print(f"\npeak memory: {rows[0]['memory_source']}")

@@ -225,6 +225,7 @@ def _kill_when(proc: subprocess.Popen, ck: Path, ready, delay_s: float) -> bool:
     return False
 
 
+@pytest.mark.slow  # kills at random points; the unit suite resumes at chunk boundaries (tests above)
 def test_sigkill_at_random_points_then_resume_is_bit_identical(tmp_path):
     """A run killed three times (right after its first checkpoint, then at two random later
     chunks, each after a random delay) and resumed writes the uninterrupted run's arrays."""

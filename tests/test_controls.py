@@ -116,6 +116,7 @@ set = { "qlearning.approximator" = "tiles" }
     assert [c["part"] for c in report["controls"][0]["cells"]] == ["table-i", "tiles"]
 
 
+@pytest.mark.slow  # two reproductions of a control; the report's health column is unit-tested in test_report
 def test_a_diverging_part_is_reported_and_exits_0_unless_strict(tmp_path, monkeypatch, capsys):
     _tiny_control(tmp_path, "cartpole", "gymnax:CartPole-v1", parts="""
 [[study.parts]]

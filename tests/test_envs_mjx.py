@@ -311,6 +311,7 @@ def _batched(params, poses0, commands):
 BATCHED = jax.jit(_batched)
 
 
+@pytest.mark.slow  # an MJX batch compile; MJX = MuJoCo C and the single rollouts stay in the unit suite
 def test_vmap_over_start_poses_compiles_once():
     key = jax.random.PRNGKey(0)
     lo = jnp.array([-3.0, -1.0, -math.pi, -90 * DEG, 20 * DEG])

@@ -128,6 +128,7 @@ TINY = """
 config = "online-2m"
 eval_poses = 3
 lspi_iterations = 2
+probe_trajectories = 2
 [[ladder.cells]]
 name = "poly1-mc"
 features = "poly"

@@ -209,41 +209,18 @@ def test_a_run_without_saved_nets_gets_a_note_not_training(tiny, tmp_path, monke
     assert drawn and all((tmp_path / p).is_file() for p in drawn)
 
 
-def test_switching_line_section_from_the_claims_config(tiny, tmp_path, monkeypatch):
-    # One profile and sensing (two compiles: R = 1 and the exploring R), on the tiny claim's
-    # config: the probes' files, the report's section, table and figure.
+def test_switching_line_and_ladder_learner_sections_from_the_claims_config(tiny, tmp_path,
+                                                                           monkeypatch):
+    # The switching-line probes on one profile and sensing (two compiles: R = 1 and the
+    # exploring R), and one ladder learner beside the claim, on the tiny claim's config; one
+    # --report-only then writes both sections, the learner's rows and note, and the headline.
     from qran_jax.study import switching_line
 
     monkeypatch.setattr(switching_line, "PROFILES", ("plain",))
     monkeypatch.setattr(switching_line, "SENSINGS", ("ideal",))
-    out = tmp_path / "out"
-    shutil.copytree(tiny, out)
-    sets = [TINY[i + 1] for i, a in enumerate(TINY) if a == "--set"]
-    experiments = reproduce.plan(["online-2m"], "kinematic", "plain", 2, None, sets)
-    reproduce.run_line(experiments, out / "runs", 2)
-    docs = switching_line.load(out / "runs")
-    assert [switching_line._setting(d) for d in docs] == switching_line.settings()
-    assert all(d["config"]["env"]["t_max"] == 120 and d["label"] == "online-2m" for d in docs)
-    assert {d["rollouts"] for d in docs} == {1, switching_line.ROLLOUTS}  # ideal, exploring
-    _no_training(monkeypatch)
-    assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--report-only",
-                     "--out", str(out)]) == 0
-    text = (out / "REPORT.md").read_text()
-    section = text.split("## Where the value signal is along the prior's switching line")[1]
-    table = [ln for ln in section.split("\n\n")[3].splitlines() if ln.startswith("| plain")]
-    assert len(table) == len(docs)
-    assert "(figures/line-online-2m-plain-ideal.png)" in section
-    assert (out / "figures" / "line-online-2m-plain-ideal.png").read_bytes()[:8] == PNG
-    assert "Without noise, latency or lag (plain profile, ideal sensing)" in text.split(
-        "## Verdicts")[0]  # the headline states the measurement
-    rep = json.loads((out / "report.json").read_text())
-    assert len(rep["switching_line"]) == len(docs) and "config" not in rep["switching_line"][0]
-
-
-def test_a_ladder_learner_beside_the_claim_gets_rows_a_note_and_the_headline(tiny, tmp_path,
-                                                                             monkeypatch):
     ladder_file = tmp_path / "ladder.toml"
     ladder_file.write_text('[ladder]\nconfig = "online-2m"\nin_claims = ["p1"]\n'
+                           'probe_trajectories = 2\n'
                            '[[ladder.cells]]\nname = "p1"\nestimator = "mc"\nepisodes = 2\n'
                            '[[ladder.cells]]\nname = "other"\n')
     monkeypatch.setattr(reproduce, "LADDER_FILE", ladder_file)
@@ -251,20 +228,34 @@ def test_a_ladder_learner_beside_the_claim_gets_rows_a_note_and_the_headline(tin
     shutil.copytree(tiny, out)
     sets = [TINY[i + 1] for i, a in enumerate(TINY) if a == "--set"]
     experiments = reproduce.plan(["online-2m"], "kinematic", "plain", 2, None, sets)
+    reproduce.run_line(experiments, out / "runs", 2)
     reproduce.run_learners(experiments, out / "runs")
+    docs = switching_line.load(out / "runs")
+    assert [switching_line._setting(d) for d in docs] == switching_line.settings()
+    assert all(d["config"]["env"]["t_max"] == 120 and d["label"] == "online-2m" for d in docs)
+    assert {d["rollouts"] for d in docs} == {1, switching_line.ROLLOUTS}  # ideal, exploring
     (doc_path,) = (out / "runs").glob("learner-*/ladder.json")
     assert doc_path.parent.name == "learner-online-2m-p1"
-    doc = json.loads(doc_path.read_text())
-    assert doc["seeds"] == 2 and doc["eval_poses"] == 2  # the claim's own seeds and poses
+    learner = json.loads(doc_path.read_text())
+    assert learner["seeds"] == 2 and learner["eval_poses"] == 2  # the claim's seeds and poses
     _no_training(monkeypatch)
     assert cli.main(["reproduce", *TINY, "--only", "online-2m", "--report-only",
                      "--out", str(out)]) == 0
     text = (out / "REPORT.md").read_text()
-    section = text.split("## 1. ")[1].split("## 2. ")[0]
-    assert "| p1: success rate (paper: Q-RAN's) | 10/10" in section
-    assert "Beyond the paper, p1 (poly degree 1 features, mc, 2 episodes" in section
-    assert ("Beyond the paper, **p1** (poly degree 1 features" in text.split("## Verdicts")[0]
-            and "it departs from the paper in a linear Q on polynomial features" in text)
+    head = text.split("## Verdicts")[0]
+    section = text.split("## Where the value signal is along the prior's switching line")[1]
+    table = [ln for ln in section.split("\n\n")[3].splitlines() if ln.startswith("| plain")]
+    assert len(table) == len(docs)
+    assert "(figures/line-online-2m-plain-ideal.png)" in section
+    assert (out / "figures" / "line-online-2m-plain-ideal.png").read_bytes()[:8] == PNG
+    assert "Without noise, latency or lag (plain profile, ideal sensing)" in head
+    rep = json.loads((out / "report.json").read_text())
+    assert len(rep["switching_line"]) == len(docs) and "config" not in rep["switching_line"][0]
+    claim = text.split("## 1. ")[1].split("## 2. ")[0]
+    assert "| p1: success rate (paper: Q-RAN's) | 10/10" in claim
+    assert "Beyond the paper, p1 (poly degree 1 features, mc, 2 episodes" in claim
+    assert ("Beyond the paper, **p1** (poly degree 1 features" in head
+            and "it departs from the paper in a linear Q on polynomial features" in head)
     assert "| p1:" not in text.split("## Verdicts")[1].split("## The rule")[0]  # not primary
 
 

@@ -46,7 +46,9 @@ def _deps(exp):
 
 
 def test_one_study_file_per_study_on_the_faithful_base(plans):
-    assert sorted(p.stem for p in STUDIES.glob("*.toml")) == sorted(studies.STUDY_IDS)
+    # and the learnability ladder's file (study/ladder.py), which is not a study of parts
+    assert sorted(p.stem for p in STUDIES.glob("*.toml")) == sorted([*studies.STUDY_IDS,
+                                                                     "ladder"])
     online = cfg_mod.load(PAPER / "online-2m.toml").to_dict()
     for study, exps in plans.items():
         raw = tomllib.loads((STUDIES / f"{study}.toml").read_text())

@@ -49,7 +49,7 @@ from qran_jax.tasks.docking.controllers import ControllerParams
 ESTIMATORS = ("online", "rls", "lstdq", "lspi", "mc", "bc")
 CELL_KEYS = ("name", "features", "degree", "estimator", "episodes", "hold", "epsilon")
 SPEC_KEYS = ("about", "config", "ridge", "lr", "lspi_iterations", "eval_poses", "in_claims",
-             "cells")
+             "probe_trajectories", "cells")
 # fold_in tags of the ladder's streams
 COLLECT, EVAL_NOISE, EXPLORE = 11, 12, 13
 REACH = 0.95  # a seed "reaches the behaviour policy" at this share of its poses' successes
@@ -109,6 +109,7 @@ class LadderSpec:
     lspi_iterations: int = 10
     eval_poses: int = 16
     in_claims: tuple[str, ...] = ()
+    probe_trajectories: int = 32  # episodes of the sign-agreement probe (9 states each)
 
 
 def load_spec(path: str | Path) -> LadderSpec:
@@ -401,13 +402,13 @@ def cell_result(cell: Cell, learned: Outcome, base: Outcome, linear: Outcome,
     }
 
 
-def _probe_states(cfg: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _probe_states(cfg: Any, trajectories: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """States of the behaviour's own episodes with the true gap's resolved sign (issue 29's
-    probe: H = 1, epsilon 0, 4 rollouts), for the sign agreement."""
+    probe: H = 1, epsilon 0, 4 rollouts, 9 states per episode), for the sign agreement."""
     from qran_jax.study import value_probe as vp
 
     probe = vp.action_gaps(cfg.env, cfg.controller, cfg.qlearning.actions, cfg.qlearning.gamma,
-                           jax.random.key(cfg.experiment.root_seed), 32, 9, 1, 0.0, 4)
+                           jax.random.key(cfg.experiment.root_seed), trajectories, 9, 1, 0.0, 4)
     valid = np.asarray(probe.valid)
     s = np.asarray(docking.learner_state(jnp.asarray(np.nan_to_num(probe.obs)), cfg.env))
     return s[valid], vp.resolved_sign(probe)[valid], np.asarray(probe.prior_action)[valid]
@@ -436,7 +437,7 @@ def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None,
         return evaluate(root, seed_keys, cfg.env, cfg.controller, acts, fcfg, thetas, hold,
                         spec.eval_poses, which)
 
-    probe = _probe_states(cfg)
+    probe = _probe_states(cfg, spec.probe_trajectories)
     linear, base = outcome("linear"), outcome("behaviour")
     for (eps, hold), cells in _by_data(spec.cells).items():
         t0 = time.perf_counter()

@@ -668,7 +668,12 @@ def _feature_label(cell: Mapping[str, Any]) -> str:
 
 
 def _ladder_line(ax, docs, x_key, key_of, colours, refs=True):
-    """Success against ``x_key`` of the cells, a line per ``key_of(cell)``, 95 % intervals."""
+    """Success against ``x_key`` of the cells, a line per ``key_of(cell)``, 95 % intervals
+    (an empty panel says so)."""
+    if not docs:
+        ax.text(0.5, 0.5, "no cells of this kind", ha="center", va="center",
+                transform=ax.transAxes)
+        return
     groups: dict[str, list[Mapping[str, Any]]] = {}
     for d in docs:
         groups.setdefault(key_of(d["cell"]), []).append(d)
@@ -696,8 +701,9 @@ def ladder_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
     of data (log x) for the cells run at several; and against the decision period H."""
     fig = Figure(figsize=(14.0, 4.8), layout="constrained")
     heat, eps_ax, hold_ax = fig.subplots(1, 3, width_ratios=(1.25, 1.0, 1.0))
-    base = [d for d in docs if d["cell"]["episodes"] == 23 and d["cell"]["hold"] == 1
-            and d["cell"]["epsilon"] == 0.2]
+    plain = [d for d in docs if d["cell"]["hold"] == 1 and d["cell"]["epsilon"] == 0.2]
+    least = min((d["cell"]["episodes"] for d in plain), default=23)
+    base = [d for d in plain if d["cell"]["episodes"] == least]
     rows = sorted({_feature_label(d["cell"]) for d in base},
                   key=lambda f: ("poly1", "poly2", "poly3", "dueling", "grid", "tiles").index(f))
     cols = [e for e in ("online", "rls", "lstdq", "lspi", "mc", "bc")
@@ -713,10 +719,10 @@ def ladder_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
                       color="black" if v > 0.6 else "white")
     heat.set_xticks(range(len(cols)), cols)
     heat.set_yticks(range(len(rows)), rows)
-    heat.set_title("greedy success after 23 episodes (H = 1, epsilon 0.2)", fontsize=9)
+    heat.set_title(f"greedy success after {least} episodes (H = 1, epsilon 0.2)", fontsize=9)
     cmap = matplotlib.colormaps["tab20"]
     multi = {(_feature_label(d["cell"]), d["cell"]["estimator"]) for d in docs
-             if d["cell"]["episodes"] != 23}
+             if d["cell"]["episodes"] != least}
     _ladder_line(eps_ax, [d for d in docs if d["cell"]["hold"] == 1
                           and d["cell"]["epsilon"] == 0.2
                           and (_feature_label(d["cell"]), d["cell"]["estimator"]) in multi],
@@ -726,7 +732,7 @@ def ladder_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
     eps_ax.set_ylabel("greedy success rate")
     held = {(_feature_label(d["cell"]), d["cell"]["estimator"]) for d in docs
             if d["cell"]["hold"] != 1}
-    _ladder_line(hold_ax, [d for d in docs if d["cell"]["episodes"] == 23
+    _ladder_line(hold_ax, [d for d in docs if d["cell"]["episodes"] == least
                            and d["cell"]["epsilon"] == 0.2
                            and (_feature_label(d["cell"]), d["cell"]["estimator"]) in held],
                  "hold", lambda c: f"{_feature_label(c)} {c['estimator']}", cmap, refs=False)
