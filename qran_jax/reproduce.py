@@ -143,6 +143,18 @@ def parse_ladder(only: str | None) -> bool:
     return only is not None and ladder_mod.LADDER_ID in _selection(only)
 
 
+def ladder_spec() -> Any:
+    """The ladder file (``LADDER_FILE``), read and checked.
+
+    Raises:
+      ReproduceError: a missing or malformed ladder file.
+    """
+    try:
+        return ladder_mod.load_spec(LADDER_FILE)
+    except ladder_mod.LadderError as err:
+        raise ReproduceError(str(err)) from None
+
+
 def plan_ladder(profile: str | None, root_seed: int | None, extra: Sequence[str],
                 cells: str | None = None, config_dir: Path = CONFIG_DIR) -> tuple[Any, Any]:
     """The ladder file (``configs/studies/ladder.toml``; only the ``cells`` named, if given)
@@ -153,10 +165,7 @@ def plan_ladder(profile: str | None, root_seed: int | None, extra: Sequence[str]
     """
     from qran_jax.run import config as cfg_mod
 
-    try:
-        spec = ladder_mod.load_spec(LADDER_FILE)
-    except ladder_mod.LadderError as err:
-        raise ReproduceError(str(err)) from None
+    spec = ladder_spec()
     if cells is not None:
         names = [n.strip() for n in cells.split(",")]
         known = [c.name for c in spec.cells]
@@ -617,10 +626,10 @@ def learner_claims() -> dict[str, Any]:
     return {"online-2m": claims_mod.PAPER_QRAN_2M, "layered-4m": claims_mod.PAPER_QRAN_4M}
 
 
-def run_learners(experiments: Sequence[Experiment], runs_dir: Path) -> None:
-    """The ladder file's ``in_claims`` cells on each of ``learner_claims()``'s configs (its
-    seeds, root seed and shared poses): ``runs_dir/learner-<run>-<cell>/ladder.json``."""
-    spec = ladder_mod.load_spec(LADDER_FILE)
+def run_learners(experiments: Sequence[Experiment], runs_dir: Path, spec: Any) -> None:
+    """The ladder file's (``spec``'s) ``in_claims`` cells on each of ``learner_claims()``'s
+    configs (its seeds, root seed and shared poses): ``runs_dir/learner-<run>-<cell>/
+    ladder.json``."""
     for e in experiments:
         if e.study is None and e.claim in learner_claims() and spec.in_claims:
             cfg = e.config
@@ -656,7 +665,7 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
                 rows, notes = claim_analyses.learner_rows(docs, learner_claims()[claim])
                 res.rows += rows
                 res.notes += notes
-                if docs and res.measured is not None:
+                if docs:
                     res.measured["learner"] = docs[0]
             run = runs[claim]
             if run is not None:
@@ -718,8 +727,8 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
 def _ladder_order() -> list[str]:
     """The cells' names in the ladder file's order (none if it cannot be read)."""
     try:
-        return [c.name for c in ladder_mod.load_spec(LADDER_FILE).cells]
-    except ladder_mod.LadderError:
+        return [c.name for c in ladder_spec().cells]
+    except ReproduceError:
         return []
 
 
@@ -775,6 +784,7 @@ def main(args: argparse.Namespace) -> int:
     experiments += plan_controls(controls, args.seeds, args.root_seed, args.set or [])
     ladder = (plan_ladder(args.profile, args.root_seed, args.set or [], args.ladder_cells,
                           config_dir) if parse_ladder(args.only) else None)
+    learners = ladder_spec() if args.learners and not args.report_only else None
     if args.ladder_cells is not None and ladder is None:
         raise ReproduceError("--ladder-cells: only with --only ladder")
     if args.report_only:
@@ -797,8 +807,8 @@ def main(args: argparse.Namespace) -> int:
                          args.headroom_poses)
         if args.line_trajectories > 0:
             run_line(experiments, out / "runs", args.line_trajectories, config_dir)
-        if args.learners:
-            run_learners(experiments, out / "runs")
+        if learners is not None:
+            run_learners(experiments, out / "runs", learners)
         if ladder is not None:
             (out / "runs").mkdir(parents=True, exist_ok=True)
             ladder_mod.run(*ladder, out / "runs", args.seeds or ladder_mod.SEEDS)

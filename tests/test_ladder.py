@@ -117,6 +117,21 @@ def test_bad_ladder_cells_are_one_line(tmp_path, capsys, args, message):
     assert len(err) == 1 and message in err[0] and not (tmp_path / "o").exists()
 
 
+def test_a_broken_ladder_file_stops_a_reproduction_before_it_runs(tmp_path, monkeypatch,
+                                                                  capsys):
+    # the learners beside the claims read the ladder file: checked up front, one line, exit 2
+    path = tmp_path / "ladder.toml"
+    path.write_text('[ladder]\nconfig = "online-2m"\nin_claims = ["nope"]\n'
+                    '[[ladder.cells]]\nname = "a"\n')
+    monkeypatch.setattr(reproduce, "LADDER_FILE", path)
+    out = tmp_path / "o"
+    assert cli.main(["reproduce", "--only", "online-2m", "--no-compile-cache", "--out",
+                     str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "in_claims names no cell 'nope'; allowed: a" in err[0]
+    assert not out.exists()
+
+
 def test_the_shipped_ladder_file_loads():
     spec = ladder.load_spec(reproduce.LADDER_FILE)
     assert len(spec.cells) > 50 and {c.estimator for c in spec.cells} == set(ladder.ESTIMATORS)

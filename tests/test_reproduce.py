@@ -229,7 +229,7 @@ def test_switching_line_and_ladder_learner_sections_from_the_claims_config(tiny,
     sets = [TINY[i + 1] for i, a in enumerate(TINY) if a == "--set"]
     experiments = reproduce.plan(["online-2m"], "kinematic", "plain", 2, None, sets)
     reproduce.run_line(experiments, out / "runs", 2)
-    reproduce.run_learners(experiments, out / "runs")
+    reproduce.run_learners(experiments, out / "runs", reproduce.ladder_spec())
     docs = switching_line.load(out / "runs")
     assert [switching_line._setting(d) for d in docs] == switching_line.settings()
     assert all(d["config"]["env"]["t_max"] == 120 and d["label"] == "online-2m" for d in docs)
