@@ -42,6 +42,7 @@ from qran_jax.learn import features as feat
 from qran_jax.learn.qlearning import behaviour_action
 from qran_jax.run import cpu_tuning
 from qran_jax.run.agent import POSES
+from qran_jax.study.value_probe import prior_action
 from qran_jax.tasks import docking
 from qran_jax.tasks.docking import EnvParams, controllers
 from qran_jax.tasks.docking.controllers import ControllerParams
@@ -175,10 +176,6 @@ class _Step(NamedTuple):
     decision: jax.Array  # a decision was taken at this step
 
 
-def _prior(obs, cp, actions):
-    return controllers.to_discrete(controllers.linear(obs, cp), actions)
-
-
 def behaviour_episode(key: jax.Array, env: EnvParams, cp: ControllerParams,
                       actions: tuple[float, ...], epsilon: jax.Array, hold: int) -> _Step:
     """One episode of eq. (3)'s behaviour from ``docking.reset(key)``, a choice every ``hold``
@@ -191,12 +188,12 @@ def behaviour_episode(key: jax.Array, env: EnvParams, cp: ControllerParams,
         obs, state, done, held = c
         k = jax.random.fold_in(k_noise, t)
         decide = (t % hold) == 0
-        pick = behaviour_action(jax.random.fold_in(k, EXPLORE), _prior(obs, cp, actions),
+        pick = behaviour_action(jax.random.fold_in(k, EXPLORE), prior_action(obs, cp, actions),
                                 epsilon, len(actions))
         a = jnp.where(decide, pick, held)
         obs2, state2, r, term, trunc, _ = docking.step(k, state, acts[a], env)
         row = _Step(docking.learner_state(obs, env), a, r, docking.learner_state(obs2, env),
-                    _prior(obs2, cp, actions), term, ~done, decide & ~done)
+                    prior_action(obs2, cp, actions), term, ~done, decide & ~done)
         keep = lambda new, old: jnp.where(done, old, new)  # noqa: E731
         return (keep(obs2, obs), jax.tree.map(keep, state2, state), done | term | trunc, a), row
 
@@ -339,7 +336,7 @@ def evaluate(root: jax.Array, seed_keys: jax.Array, env: EnvParams, cp: Controll
             act = lambda o: acts[batch.greedy(cfg, theta, docking.learner_state(o, env))]  # noqa
             return _episode(pose_key, noise, env, act, hold)
         if which == "behaviour":
-            return _episode(pose_key, noise, env, lambda o: acts[_prior(o, cp, actions)], 1)
+            return _episode(pose_key, noise, env, lambda o: acts[prior_action(o, cp, actions)], 1)
         return _episode(pose_key, noise, env, lambda o: controllers.linear(o, cp), 1)
 
     goal, steps = jax.vmap(lambda k, th: jax.vmap(lambda i: one(k, th, i))(
@@ -405,7 +402,7 @@ def cell_result(cell: Cell, learned: Outcome, base: Outcome, linear: Outcome,
 def _probe_states(cfg: Any, trajectories: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """States of the behaviour's own episodes with the true gap's resolved sign (issue 29's
     probe: H = 1, epsilon 0, 4 rollouts, 9 states per episode), for the sign agreement."""
-    from qran_jax.study import value_probe as vp
+    from qran_jax.study import value_probe as vp  # its probe: the sign agreement's reference
 
     probe = vp.action_gaps(cfg.env, cfg.controller, cfg.qlearning.actions, cfg.qlearning.gamma,
                            jax.random.key(cfg.experiment.root_seed), trajectories, 9, 1, 0.0, 4)
