@@ -514,11 +514,13 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
     seeds = sorted({m["seeds"] for m in runs_meta}) if runs_meta else []
     out = ["# Section V of the Q-RAN paper, reproduced over seeds", ""]
     out.append(
-        f"Every claim of Section V tested over {', '.join(map(str, seeds)) or 'no'} seeds per "
+        f"Every claim of Section V tested over {', '.join(map(str, seeds))} seeds per "
         f"condition (the paper: 10 trials per controller, one training run), profile "
         f"`{provenance.get('profile', '?')}`. Table I parameters and the profile as given; "
         "nothing was retuned to match the paper. Where a result differs from the paper the "
-        "verdict says so, with the measured cause where a probe gives one.")
+        "verdict says so, with the measured cause where a probe gives one." if seeds else
+        "No claim or study run is in this report (`qran reproduce --only` selected none): the "
+        "verdict table lists every claim as not run, and what was run follows it.")
     line = line or LineSection()
     out += [""] + headline(results, headroom, studies, line.rows)
     if command:
