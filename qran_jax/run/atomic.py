@@ -10,11 +10,13 @@ give what they write the mode of a plain new file or directory under the umask, 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 
 def plain_mode(directory: bool = False) -> int:
@@ -39,6 +41,15 @@ def atomic_file(path: str | Path) -> Iterator[str]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_json(path: str | Path, doc: Any, **dumps: Any) -> None:
+    """Writes ``json.dumps(doc, indent=2, **dumps)`` to ``path`` atomically (``atomic_file``),
+    creating its directory."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(path) as tmp:
+        Path(tmp).write_text(json.dumps(doc, indent=2, **dumps))
 
 
 @contextlib.contextmanager

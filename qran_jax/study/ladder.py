@@ -42,6 +42,7 @@ from qran_jax.learn import features as feat
 from qran_jax.learn.qlearning import behaviour_action
 from qran_jax.run import cpu_tuning
 from qran_jax.run.agent import POSES
+from qran_jax.run.atomic import write_json
 from qran_jax.study.value_probe import prior_action
 from qran_jax.tasks import docking
 from qran_jax.tasks.docking import EnvParams, controllers
@@ -411,14 +412,6 @@ def _probe_states(cfg: Any, trajectories: int) -> tuple[np.ndarray, np.ndarray, 
     return s[valid], vp.resolved_sign(probe)[valid], np.asarray(probe.prior_action)[valid]
 
 
-def _write(path: Path, doc: Mapping[str, Any]) -> None:
-    from qran_jax.run.atomic import atomic_file
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_file(path) as tmp:
-        Path(tmp).write_text(json.dumps(doc, indent=2, default=float))
-
-
 def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None,
         prefix: str = "ladder-") -> None:
     """Every cell of ``spec`` on ``seeds`` seeds of ``cfg`` (the claim config, resolved):
@@ -458,7 +451,7 @@ def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None,
                    "seeds": seeds, "eval_poses": spec.eval_poses, "profile": cfg.env_profile,
                    "sensing": cfg.env.sensing, "start_distance_m": cfg.env.start_distance_m,
                    "wall_s": round(time.perf_counter() - t1, 2)}
-            _write(runs_dir / f"{prefix}{cell.name}" / "ladder.json", doc)
+            write_json(runs_dir / f"{prefix}{cell.name}" / "ladder.json", doc, default=float)
             r = doc["learned"]["rate"]
             print(f"[ladder {cell.name}] greedy {r['rate']:.3f} [{r['ci'][0]:.3f}, "
                   f"{r['ci'][1]:.3f}] (behaviour {doc['behaviour']['rate']['rate']:.3f}, "

@@ -77,7 +77,7 @@ def run(label: str, config_of: Callable[[str, str], Any], runs_dir: Path, trajec
     """
     import jax
 
-    from qran_jax.run.atomic import atomic_file
+    from qran_jax.run.atomic import write_json
     from qran_jax.study import value_probe
 
     stream = stream or sys.stderr
@@ -95,9 +95,7 @@ def run(label: str, config_of: Callable[[str, str], Any], runs_dir: Path, trajec
                "summary": value_probe.summarize(probe, cfg.ran.err_threshold),
                "wall_s": round(time.perf_counter() - t0, 2), "config": cfg.to_dict()}
         path = runs_dir / st.name(label) / "line.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_file(path) as tmp:
-            Path(tmp).write_text(json.dumps(doc, indent=2, allow_nan=False))
+        write_json(path, doc, allow_nan=False)
         written.append(path)
         near = near_line(doc["summary"])
         print(f"[line {label} {st.profile}/{st.sensing}, H = {st.hold}, epsilon = "
