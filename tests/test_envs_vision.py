@@ -80,15 +80,20 @@ def test_edge_slope_degenerate_cases():
     assert float(b) == 0.0
 
 
-@pytest.mark.parametrize("n_kept", [1, 6, 7, 30])
-def test_blob_center_is_the_masked_median(n_kept):
-    rng = np.random.default_rng(n_kept)
-    uv = rng.integers(0, 240, size=(30, 2)).astype(np.float32)
-    mask = np.zeros(30, bool)
-    mask[rng.choice(30, n_kept, replace=False)] = True
-    got = vision.blob_center(jnp.asarray(uv), jnp.asarray(mask))
-    np.testing.assert_allclose(got, np.median(uv[mask], axis=0))
-    assert np.all(np.isnan(np.asarray(vision.blob_center(jnp.asarray(uv), jnp.zeros(30, bool)))))
+@pytest.mark.parametrize("n_rows,n_kept", [(30, 1), (30, 6), (30, 7), (30, 30), (35, 1), (35, 18),
+                                           (35, 35), (2, 2)])
+def test_blob_center_is_the_masked_median(n_rows, n_kept):
+    rng = np.random.default_rng(n_rows * 100 + n_kept)
+    # integer pixels (ties are common) and, as a second column, off-grid values
+    uv = np.stack([rng.integers(0, 24, n_rows), rng.normal(100, 50, n_rows)], 1).astype(np.float32)
+    mask = np.zeros(n_rows, bool)
+    mask[rng.choice(n_rows, n_kept, replace=False)] = True
+    got = np.asarray(vision.blob_center(jnp.asarray(uv), jnp.asarray(mask)))
+    kept = np.sort(uv[mask], axis=0)  # float32 like the function: the median bit for bit
+    want = np.float32(0.5) * (kept[(n_kept - 1) // 2] + kept[n_kept // 2])
+    np.testing.assert_array_equal(got, want)
+    assert np.all(np.isnan(np.asarray(vision.blob_center(jnp.asarray(uv),
+                                                         jnp.zeros(n_rows, bool)))))
 
 
 def test_servo_delta_signs_and_gains():

@@ -207,13 +207,16 @@ def prior_states(noise_key: jax.Array, state: EnvState, n_states: int, env_param
 def branch_return(noise_key: jax.Array, state: EnvState, first: jax.Array, env_params: EnvParams,
                   controller_params: ControllerParams, actions: tuple[float, ...],
                   gamma: jax.Array, hold: jax.Array | int = 1,
-                  epsilon: jax.Array | None = None) -> jax.Array:
+                  epsilon: jax.Array | None = None, skip: jax.Array | bool = False
+                  ) -> jax.Array:
     """Q^mu(s, a): take action index ``first`` (for ``hold`` steps), then follow mu (pi with
     eq. (3)'s exploration at rate ``epsilon``; None: pi) to the episode's end.
 
     Returns ``sum_k gamma^k r_k`` over the env's own rewards (goal +1, failure or time-out -0.2,
     else -0.001), truncation at ``t_max`` counting from ``state.t``. Step k uses
-    ``fold_in(noise_key, k)`` whatever ``first`` is: that is the CRN.
+    ``fold_in(noise_key, k)`` whatever ``first`` is: that is the CRN. ``skip`` True returns 0
+    without a step: for a state whose value is thrown away (an episode already over), whose
+    rollout would otherwise hold every lane of a vmapped loop until it ends.
     """
     def body(carry):
         k, s, _, ret, disc = carry
@@ -224,7 +227,7 @@ def branch_return(noise_key: jax.Array, state: EnvState, first: jax.Array, env_p
         return k + 1, s, done, ret + disc * r, disc * gamma
 
     zero = jnp.zeros((), jnp.float32)
-    init = (jnp.int32(0), state, jnp.bool_(False), zero, zero + 1.0)
+    init = (jnp.int32(0), state, jnp.asarray(skip, jnp.bool_), zero, zero + 1.0)
     return jax.lax.while_loop(lambda c: ~c[2], body, init)[3]
 
 
@@ -262,15 +265,16 @@ def _action_gaps(env_params: EnvParams, controller_params: ControllerParams,
         return prior_states(noise_key, state, states_per_trajectory, env_params,
                             controller_params, actions, epsilon)
 
-    def state_values(i: jax.Array, j: jax.Array, s: EnvState) -> jax.Array:
+    def state_values(i: jax.Array, j: jax.Array, s: EnvState, ok: jax.Array) -> jax.Array:
         keys = rollout_keys(branch_key(key, i, j), rollouts)  # shared by every action: CRN
         return jax.vmap(lambda a: jax.vmap(lambda k: branch_return(
-            k, s, a, env_params, controller_params, actions, gamma, hold, epsilon))(keys))(
+            k, s, a, env_params, controller_params, actions, gamma, hold, epsilon, ~ok))(keys))(
                 jnp.arange(len(actions)))
 
     idx, jdx = jnp.arange(n_trajectories), jnp.arange(states_per_trajectory)
     rec, times, valid, length, goal, visits = jax.vmap(trajectory)(idx)
-    qr = jax.vmap(lambda i, r: jax.vmap(lambda j, s: state_values(i, j, s))(jdx, r))(idx, rec)
+    qr = jax.vmap(lambda i, r, v: jax.vmap(lambda j, s, ok: state_values(i, j, s, ok))(
+        jdx, r, v))(idx, rec, valid)
     obs = rec.obs
     pi = prior_action(obs, controller_params, actions)
     nan = jnp.float32(jnp.nan)

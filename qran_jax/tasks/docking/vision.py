@@ -121,9 +121,12 @@ def blob_center(uv: jax.Array, mask: jax.Array) -> jax.Array:
       [2] the median (x_o, y_o); NaN where no pixel is kept.
     """
     n = jnp.sum(mask)
-    ordered = jnp.sort(jnp.where(mask[:, None], uv, jnp.inf), axis=0)
-    lo = ordered[jnp.maximum((n - 1) // 2, 0)]
-    hi = ordered[jnp.maximum(n // 2, 0)]
+    # The lower half in ascending order, from top_k of the negated values: XLA:CPU runs it as
+    # a partial sort in its runtime, where jnp.sort compares through a compiled callback (three
+    # quarters of a camera step). The values are selected, not computed: the same bits.
+    neg_low, _ = jax.lax.top_k(jnp.where(mask[:, None], -uv, -jnp.inf).T, uv.shape[0] // 2 + 1)
+    lo = -neg_low[:, jnp.maximum((n - 1) // 2, 0)]
+    hi = -neg_low[:, jnp.maximum(n // 2, 0)]
     return jnp.where(n > 0, 0.5 * (lo + hi), jnp.nan)
 
 
