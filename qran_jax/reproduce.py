@@ -460,6 +460,9 @@ def _versions() -> dict[str, str]:
             "backend": jax.default_backend(), "devices": str(jax.device_count())}
 
 
+CLEAR_EVERY = 8  # experiments between two clears of JAX's in-memory caches on the CPU
+
+
 def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: str,
             verbose: bool = False, stream=sys.stderr) -> list[tuple[Experiment, str]]:
     """Runs and writes every experiment, one progress line each; returns (experiment, line) of
@@ -473,11 +476,12 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
     diverged = []
     for i, exp in enumerate(experiments, 1):
         res, timing = run_experiment(exp, verbose)
-        if jax.default_backend() == "cpu":
+        if jax.default_backend() == "cpu" and i % CLEAR_EVERY == 0:
             # XLA:CPU's JIT code of every compiled program stays mapped while the program is
             # cached: a 31-part study in one process died at part 29 ("LLVM compilation error:
             # Cannot allocate memory", then a segfault) with vm.max_map_count at 65530. The
-            # persistent compilation cache brings back any program needed again.
+            # persistent compilation cache brings back any program needed again; between
+            # clears, experiments of the same shapes share their programs (the claims do).
             jax.clear_caches()
         cfg = exp.config.to_dict()
         meta = {
