@@ -394,15 +394,18 @@ def plan_parts(study: str, path: Path, overrides: list[str], dyn: str,
 
 
 def run_experiment(exp: Experiment, verbose: bool = False):
-    """``_run_experiment`` inside the program's precision (``Program.run`` does the same)."""
-    from qran_jax.run import engine
+    """``_run_experiment`` inside the program's precision (``Program.run`` does the same); the
+    timing gains ``compile_s`` (compiling or loading from the persistent cache, s) and
+    ``programs_compiled``."""
+    import contextlib
+
+    from qran_jax.run import compile_cache, engine
 
     program = engine.build(exp.config)
-    precision = getattr(program, "precision", None)
-    if precision is None:
-        return _run_experiment(program, exp, verbose)
-    with precision():
-        return _run_experiment(program, exp, verbose)
+    precision = getattr(program, "precision", contextlib.nullcontext)
+    with precision(), compile_cache.CompileClock() as clock:
+        results, timing = _run_experiment(program, exp, verbose)
+    return results, {**timing, "compile_s": clock.seconds, "programs_compiled": clock.programs}
 
 
 def _run_experiment(program, exp: Experiment, verbose: bool = False):
@@ -509,7 +512,8 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
         print(f"[{i}/{len(experiments)}] {exp.name} ({exp.dynamics}): "
               f"{exp.config.experiment.seeds} seeds x {n_cond} condition"
               f"{'s' if n_cond > 1 else ''} in {_fmt_s(timing['wall_s'])} (training "
-              f"{_fmt_s(train_s)}) | elapsed {_fmt_s(elapsed)} | ETA {_fmt_s(eta)}",
+              f"{_fmt_s(train_s)}; compiling {_fmt_s(timing['compile_s'])}) | elapsed "
+              f"{_fmt_s(elapsed)} | ETA {_fmt_s(eta)}",
               file=stream, flush=True)
     return diverged
 

@@ -1,11 +1,13 @@
 """Session-wide test settings."""
 
+import os
 from pathlib import Path
 
 import pytest
 
 import qran_jax  # noqa: F401 (its XLA:CPU instruction-set cap must precede any JAX computation)
 from qran_jax import cli
+from qran_jax.run import compile_cache
 from qran_jax.viz import replay
 
 QUICK = str(Path(__file__).resolve().parents[1] / "configs" / "quickstart.toml")
@@ -22,10 +24,17 @@ TINY_RENDER = ["--seeds", "2", "--set", "experiment.train_episodes=2", "--set",
 
 @pytest.fixture(autouse=True, scope="session")
 def _compile_cache_in_tmp(tmp_path_factory):
-    """`qran run` and `qran reproduce` cache compiled programs by default; the tests' go to a
-    temporary directory, not the user's ~/.cache."""
+    """Every test caches its compiled programs in one temporary directory, new for each session
+    and shared by the pytest-xdist workers (their base directories are siblings), so a program
+    that several tests compile alike compiles once. `qran run` and `qran reproduce` take it
+    too: their default cache would be the user's ~/.cache."""
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    path = root / "jax-cache"
+    path.mkdir(exist_ok=True)
     mp = pytest.MonkeyPatch()
-    mp.setenv("QRAN_COMPILE_CACHE", str(tmp_path_factory.mktemp("jax-cache")))
+    mp.setenv("QRAN_COMPILE_CACHE", str(path))
+    compile_cache.enable(path)
     yield
     mp.undo()
 

@@ -30,3 +30,15 @@ def test_run_and_reproduce_take_the_cache_options(tmp_path, monkeypatch):
         monkeypatch.setenv("QRAN_COMPILE_CACHE", str(tmp_path / "d"))
         assert compile_cache.from_args(parser.parse_args(command)) == tmp_path / "d"
     assert len(enabled) == 4
+
+
+def test_compile_clock_counts_the_compiles_inside_it_only():
+    import numpy as np
+
+    with compile_cache.CompileClock() as clock:  # numpy inputs: no eager jnp op compiles
+        jax.jit(lambda x: x * 3.0 + 1.0).lower(np.ones(7, np.float32)).compile()
+        jax.jit(lambda x: x - 2.0).lower(np.ones(5, np.float32)).compile()
+    assert clock.programs == 2 and clock.seconds > 0
+    seen = (clock.programs, clock.seconds)
+    jax.jit(lambda x: x * 5.0).lower(np.ones(3, np.float32)).compile()
+    assert (clock.programs, clock.seconds) == seen

@@ -45,3 +45,31 @@ def from_args(args: argparse.Namespace) -> Path | None:
     if args.no_compile_cache:
         return None
     return enable(args.compile_cache or default_dir())
+
+
+# JAX's duration event around every backend compile, a load from the persistent cache included.
+BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+
+
+class CompileClock:
+    """Seconds JAX spends compiling programs (or loading them from the persistent cache) while
+    the clock runs, and how many: ``with CompileClock() as clock: ...; clock.seconds``."""
+
+    def __init__(self) -> None:
+        self.seconds, self.programs = 0.0, 0
+
+    def _listen(self, event: str, duration: float, **_: object) -> None:
+        if event == BACKEND_COMPILE_EVENT:
+            self.seconds += duration
+            self.programs += 1
+
+    def __enter__(self) -> CompileClock:
+        import jax
+
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import jax
+
+        jax.monitoring.unregister_event_duration_listener(self._listen)

@@ -575,13 +575,14 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
             f"- JAX persistent compilation cache: {provenance.get('compile_cache') or 'off'}",
             f"- wall time: {fmt(provenance.get('wall_s'), '.1f')} s for this invocation; "
             f"{fmt(sum(m.get('wall_s') or 0.0 for m in runs_meta), '.1f')} s for the runs "
-            "(sum of the table's last column, compilation included)", ""]
-    out += ["| run | config sha256 | seeds | dynamics | profile | device | wall s |",
-            "|---|---|---|---|---|---|---|"]
+            "(the sum of the table's wall s; compiling is the time JAX spent compiling "
+            "programs or loading them from the persistent cache)", ""]
+    out += ["| run | config sha256 | seeds | dynamics | profile | device | wall s | of it "
+            "compiling s |", "|---|---|---|---|---|---|---|---|"]
     for m in runs_meta:
         out.append(f"| {m['run']} | `{m['config_hash'][:16]}` | "
                    f"{_cell(seed_list(m['root_seed'], m['seeds']))} | {m.get('dynamics', '?')} | "
                    f"{m.get('profile', '?')} | {m.get('device_kind', '?')} | "
-                   f"{fmt(m.get('wall_s'), '.1f')} |")
+                   f"{fmt(m.get('wall_s'), '.1f')} | {fmt(m.get('compile_s'), '.1f')} |")
     out.append("")
     return "\n".join(out)
