@@ -47,7 +47,7 @@ from typing import Any
 
 from qran_jax.run import compile_cache
 from qran_jax.run import results as results_mod
-from qran_jax.study import claim_analyses, report, switching_line, verdicts
+from qran_jax.study import basis_cost, claim_analyses, report, switching_line, verdicts
 from qran_jax.study import claims as claims_mod
 from qran_jax.study import controls as controls_mod
 from qran_jax.study import ladder as ladder_mod
@@ -394,30 +394,28 @@ def plan_parts(study: str, path: Path, overrides: list[str], dyn: str,
 
 
 def run_experiment(exp: Experiment, verbose: bool = False):
-    """``_run_experiment`` inside the program's precision (``Program.run`` does the same); the
-    timing gains ``compile_s`` (compiling or loading from the persistent cache, s) and
-    ``programs_compiled``."""
+    """``_run_experiment`` inside the program's precision (``Program.run`` does the same)."""
     import contextlib
 
-    from qran_jax.run import compile_cache, engine
+    from qran_jax.run import engine
 
     program = engine.build(exp.config)
-    precision = getattr(program, "precision", contextlib.nullcontext)
-    with precision(), compile_cache.CompileClock() as clock:
-        results, timing = _run_experiment(program, exp, verbose)
-    return results, {**timing, "compile_s": clock.seconds, "programs_compiled": clock.programs}
+    with getattr(program, "precision", contextlib.nullcontext)():
+        return _run_experiment(program, exp, verbose)
 
 
 def _run_experiment(program, exp: Experiment, verbose: bool = False):
     """Runs one experiment group by group, timing each group's training phase.
 
     Returns:
-      (engine.Results, timing): ``timing`` has ``wall_s`` and, per compile group,
+      (engine.Results, timing): ``timing`` has ``wall_s``, ``compile_s`` (compiling programs or
+      loading them from the persistent cache) and ``programs_compiled``, and per compile group
       ``conditions`` (indices), ``train_s`` (training phase, compilation included),
-      ``agent_steps``, ``chunk_s`` (wall time of each compiled chunk after the first) and
+      ``agent_steps``, ``chunk_s`` (each compiled chunk after the first, less what compiled
+      during it: a growing buffer compiles the chunk of its next size mid-training) and
       ``steady_s_per_step`` (their sum over the agent steps they ran).
     """
-    from qran_jax.run import engine
+    from qran_jax.run import compile_cache, engine
 
     ex = program.experiment
     bar = engine.Progress(exp.name, program.n_agents * ex.train_episodes) if verbose else None
@@ -425,31 +423,33 @@ def _run_experiment(program, exp: Experiment, verbose: bool = False):
     per_cond: dict[int, tuple] = {}
     groups = []
     done_before = steps_before = 0
-    for group in program.groups:
-        marks: list[tuple[float, int]] = []
+    with compile_cache.CompileClock() as clock:
+        for group in program.groups:
+            marks: list[tuple[float, int, float]] = []
 
-        def progress(eps, steps, _d=done_before, _s=steps_before, _m=marks):
-            _m.append((time.perf_counter(), steps))
-            if bar is not None:
-                bar.update(_d + eps, _s + steps)
+            def progress(eps, steps, _d=done_before, _s=steps_before, _m=marks):
+                _m.append((time.perf_counter(), steps, clock.seconds))
+                if bar is not None:
+                    bar.update(_d + eps, _s + steps)
 
-        t0 = time.perf_counter()
-        res = program.run_group(group, progress)
-        chunk_s = [b[0] - a[0] for a, b in zip(marks, marks[1:], strict=False)]
-        steady_steps = marks[-1][1] - marks[0][1] if len(marks) > 1 else 0
-        groups.append({
-            "conditions": list(group.indices),
-            "train_s": (marks[-1][0] - t0) if marks else 0.0,
-            "agent_steps": int(marks[-1][1]) if marks else 0,
-            "chunk_s": chunk_s,
-            "steady_s_per_step": (sum(chunk_s) / steady_steps) if steady_steps else float("nan"),
-            "group_s": time.perf_counter() - t0,
-        })
-        done_before += len(group.indices) * ex.seeds * ex.train_episodes
-        steps_before += int(res.log.steps.sum())
-        per_cond.update(engine.split_group(res, group, ex))  # the assembly Program.run uses
+            t0 = time.perf_counter()
+            res = program.run_group(group, progress)
+            chunk_s = [(b[0] - a[0]) - (b[2] - a[2]) for a, b in zip(marks, marks[1:], strict=False)]
+            steady_steps = marks[-1][1] - marks[0][1] if len(marks) > 1 else 0
+            groups.append({
+                "conditions": list(group.indices),
+                "train_s": (marks[-1][0] - t0) if marks else 0.0,
+                "agent_steps": int(marks[-1][1]) if marks else 0,
+                "chunk_s": chunk_s,
+                "steady_s_per_step": (sum(chunk_s) / steady_steps) if steady_steps else float("nan"),
+                "group_s": time.perf_counter() - t0,
+            })
+            done_before += len(group.indices) * ex.seeds * ex.train_episodes
+            steps_before += int(res.log.steps.sum())
+            per_cond.update(engine.split_group(res, group, ex))  # the assembly Program.run uses
     results = engine.assemble(per_cond, program.labels, ex.controllers, program.traj_fields)
-    return results, {"wall_s": time.perf_counter() - start, "groups": groups}
+    return results, {"wall_s": time.perf_counter() - start, "groups": groups,
+                     "compile_s": clock.seconds, "programs_compiled": clock.programs}
 
 
 def _fmt_s(s: float) -> str:
@@ -479,6 +479,8 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
     diverged = []
     for i, exp in enumerate(experiments, 1):
         res, timing = run_experiment(exp, verbose)
+        if exp.study is None and exp.claim == "basis":  # what Section III claims: the basis alone
+            timing["basis_cost"] = basis_cost.measure(exp.config.ran, exp.config.experiment.seeds)
         if jax.default_backend() == "cpu" and i % CLEAR_EVERY == 0:
             # XLA:CPU's JIT code of every compiled program stays mapped while the program is
             # cached: a 31-part study in one process died at part 29 ("LLVM compilation error:
@@ -529,7 +531,7 @@ def _run_meta(run: results_mod.RunData, claim: str, dyn: str) -> dict[str, Any]:
             {k: v for k, v in run.config.items() if k not in cfg_mod.IGNORED_TABLES}),
         "seeds": run.seeds, "root_seed": int(run.experiment.get("root_seed", 0)),
         "eval_poses": run.experiment.get("eval_poses"), "wall_s": m.get("wall_s"),
-        "device_kind": m.get("device_kind", "?"),
+        "compile_s": m.get("compile_s"), "device_kind": m.get("device_kind", "?"),
         "groups": m.get("groups", []),
     }
 

@@ -549,6 +549,27 @@ def group_timing(run: RunData, c: int) -> dict[str, Any] | None:
     return None
 
 
+def basis_cost_rows(cost: Mapping[str, Any] | None) -> list[Row]:
+    """The basis's own cost (``study.basis_cost``): the time saved per slot of a RAN update at
+    equal capacity, paired by repeat, and each basis's ns per slot (none if not measured)."""
+    if not cost:
+        return []
+    g, q = (np.asarray(cost["ns_per_slot"][b], float) for b in ("gaussian", "quadratic"))
+    rng = np.random.default_rng(BOOT_SEED)
+    pick = rng.integers(0, g.size, (N_BOOT, g.size))  # repeats resampled in pairs
+    saving = 1 - q.mean() / g.mean()
+    ci = percentile_interval(1 - q[pick].mean(1) / g[pick].mean(1))
+    where = f"ran.update, {cost['capacity']} slots, {cost['batch']} networks, {g.size} repeats"
+    rows = [Row("the basis's own cost: time saved per slot of a RAN update at equal capacity",
+                "faster (Section III)", f"{fmt(100 * saving, '+.1f')}% [{fmt(100 * ci[0], '+.1f')}"
+                f", {fmt(100 * ci[1], '+.1f')}]% ({where})",
+                f"Mann-Whitney {fmt_p(mannwhitney_p(g, q))}", verdict_effect(*ci, MARGIN_SPEED, +1))]
+    for name, x in (("Gaussian", g), ("quadratic", q)):
+        rows.append(Row(f"{name}: ns per slot of a RAN update", "(not reported)",
+                        f"{fmt(np.median(x), '.2f')} (median of {x.size})", "-", NO_VERDICT))
+    return rows
+
+
 def analyze_basis(run: RunData) -> ClaimResult:
     """Claim 5: the quadratic basis (eq. 13) is faster per step, at no cost in the result."""
     res = ClaimResult(CLAIM_BY_ID["basis"], "", run.name)
@@ -587,6 +608,7 @@ def analyze_basis(run: RunData) -> ClaimResult:
                                 f"program); {fmt(1e6 * g['steady_s_per_step'], '.2f')} us over "
                                 "the chunks after the first",
                                 "-", NO_VERDICT))
+    res.rows += basis_cost_rows(run.meta.get("basis_cost"))
     sg, stg, _ = run.eval("qran", cg)
     sq, stq, _ = run.eval("qran", cq)
     rg, rq = rate_stats(sg), rate_stats(sq)
@@ -604,8 +626,11 @@ def analyze_basis(run: RunData) -> ClaimResult:
     res.ours = f"Gaussian {fmt(rg['rate'])}, quadratic {fmt(rq['rate'])}; {saving_text}"
     res.notes.append("Both bases compute every one of the capacity's padded slots at every "
                      "step (docs/benchmarks.md), so the saving is that of exp() against a few "
-                     "multiplications, not that of fewer neurons. The timings come from one "
-                     "machine that may have been shared with other jobs.")
+                     "multiplications, not that of fewer neurons. The primary row times whole "
+                     "training steps, in which the quadratic basis's Q-RAN grows more neurons "
+                     "and so computes more slots; the basis's own cost (not primary) times RAN "
+                     "updates at equal capacity, what Section III claims. The timings come from "
+                     "one machine that may have been shared with other jobs.")
     return res
 
 
