@@ -445,6 +445,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", required=True, metavar="DIR", help="output directory")
     rep.add_argument("--force", action="store_true",
                      help="rerun into an existing DIR (replacing the selected claims' runs)")
+    rep.add_argument("--keep", action="store_true",
+                     help="rerun into DIR but keep the claims whose run of the same config is "
+                     "already in DIR/runs (an interrupted reproduction goes on; the headroom, "
+                     "probes and learners run again)")
     rep.add_argument("--report-only", action="store_true",
                      help="only redraw REPORT.md and the figures from DIR/runs")
     rep.add_argument("--headroom-poses", type=int, default=32, metavar="N",

@@ -466,18 +466,37 @@ def _versions() -> dict[str, str]:
 CLEAR_EVERY = 8  # experiments between two clears of JAX's in-memory caches on the CPU
 
 
+def kept_run(exp: Experiment, runs_dir: Path) -> bool:
+    """Whether ``runs_dir`` holds a finished run of exactly ``exp``'s config (``--keep``)."""
+    path = runs_dir / exp.name
+    if not (path / "summary.json").is_file():
+        return False
+    meta = results_mod.load_run(path).meta
+    return meta.get("config_hash") == provenance_mod.config_hash(exp.config.to_dict())
+
+
 def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: str,
-            verbose: bool = False, stream=sys.stderr) -> list[tuple[Experiment, str]]:
+            verbose: bool = False, stream=None, keep: bool = False
+            ) -> list[tuple[Experiment, str]]:
     """Runs and writes every experiment, one progress line each; returns (experiment, line) of
-    every condition whose Q-values went non-finite on some seed."""
+    every condition whose Q-values went non-finite on some seed. ``keep`` leaves the
+    experiments whose run of the same config is already in ``runs_dir`` as they are. Progress
+    lines go to ``stream`` (None: ``sys.stderr`` at the call)."""
     import jax
 
+    stream = stream or sys.stderr
     device = provenance_mod.device_info()
     total = sum(e.cost for e in experiments)
-    done = 0.0
+    done = kept = 0.0
     start = time.perf_counter()
     diverged = []
     for i, exp in enumerate(experiments, 1):
+        if keep and kept_run(exp, runs_dir):
+            print(f"[{i}/{len(experiments)}] {exp.name} ({exp.dynamics}): kept, "
+                  f"{runs_dir / exp.name} has its run of the same config", file=stream, flush=True)
+            done += exp.cost
+            kept += exp.cost
+            continue
         res, timing = run_experiment(exp, verbose)
         if exp.study is None and exp.claim == "basis":  # what Section III claims: the basis alone
             timing["basis_cost"] = basis_cost.measure(exp.config.ran, exp.config.experiment.seeds)
@@ -508,7 +527,8 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
         diverged += [(exp, line) for line in bad]
         done += exp.cost
         elapsed = time.perf_counter() - start
-        eta = elapsed * (total - done) / done if done else float("nan")
+        ran = done - kept
+        eta = elapsed * (total - done) / ran if ran else float("nan")
         train_s = sum(g["train_s"] for g in timing["groups"])
         n_cond = len(summary)
         print(f"[{i}/{len(experiments)}] {exp.name} ({exp.dynamics}): "
@@ -800,7 +820,7 @@ def main(args: argparse.Namespace) -> int:
     if args.report_only:
         if not (out / "runs").is_dir():
             raise ReproduceError(f"--report-only: {out / 'runs'} not found")
-    elif out.exists() and not args.force:
+    elif out.exists() and not (args.force or args.keep):
         raise FileExistsError(f"output directory {out} exists; pass --force to rerun into it")
     cache = None if args.report_only else compile_cache.from_args(args)
     import jax
@@ -811,7 +831,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"qran reproduce: {len(experiments)} experiment{'s' if len(experiments) != 1 else ''} "
               f"({', '.join(e.name for e in experiments)}) on {jax.devices()[0].device_kind}, "
               f"compilation cache {cache or 'off'}", file=sys.stderr, flush=True)
-        diverged = run_all(experiments, out / "runs", profile_label, args.verbose)
+        diverged = run_all(experiments, out / "runs", profile_label, args.verbose,
+                           keep=args.keep)
         if args.headroom_poses > 0:
             run_headroom(headroom_targets(experiments, config_dir), out / "runs",
                          args.headroom_poses)

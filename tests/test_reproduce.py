@@ -308,3 +308,18 @@ def test_a_strip_whose_replay_differs_says_so(tiny, tmp_path, monkeypatch):
         else:
             assert not s.path and "not drawn, the replay with the saved networks ends otherwise" \
                 in s.text and "(run: " in s.text
+
+
+def test_keep_leaves_a_claim_of_the_same_config_and_reruns_a_changed_one(tiny, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(tiny, out)
+    run = out / "runs" / "online-2m"
+    before = (run / "metrics.npz").read_bytes()
+    args = ["reproduce", *TINY, "--only", "online-2m", "--headroom-poses", "0", "--out", str(out)]
+    assert cli.main([*args, "--keep"]) == 0  # no --force needed: nothing is replaced
+    assert "online-2m (kinematic): kept" in capsys.readouterr().err
+    assert (run / "metrics.npz").read_bytes() == before
+    assert cli.main([*args, "--keep", "--set", "experiment.eval_poses=3"]) == 0
+    assert "kept" not in capsys.readouterr().err  # another config: run again
+    with np.load(run / "metrics.npz") as npz:
+        assert npz["eval_qran_success"].shape[-1] == 3
