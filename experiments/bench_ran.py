@@ -39,13 +39,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchutil import REPO, device_info, fmt_bytes, rss_bytes  # noqa: E402
 
+from qran_jax.study import basis_cost  # noqa: E402
+
 DEFAULT_OUT = REPO / "experiments" / "results" / "bench_ran.json"
 
 # Hyperparameters: Table I except eta0 / d_min / tau / err_threshold, which on this 3-D noisy
 # stream keep the LMS stable (with Table I's values the centres drift off to |mu| ~ 10-1e4,
-# see tests/test_ran.py). The cost of an update does not depend on them: every update touches all
-# `capacity` padded slots whatever `count` is.
-HPARAMS = dict(input_dim=3, eta0=0.05, tau=100.0, d_min=0.1, d_max=0.7, err_threshold=0.15)
+# see tests/test_ran.py); the basis claim's own-cost row uses the same ones. The cost of an
+# update does not depend on them: every update touches all `capacity` padded slots whatever
+# `count` is.
+HPARAMS = dict(input_dim=3, **basis_cost.STABLE)
 
 
 def child(capacity: int, batch: int, samples: int, repeats: int, max_seconds: float,
