@@ -217,9 +217,9 @@ def profile_rows(args) -> list[dict]:
 
     rows = []
 
-    def row(part: str, name: str, fn: Callable, fargs: tuple, per: int = 1) -> None:
+    def row(part: str, name: str, fn: Callable, fargs: tuple) -> None:
         compile_s, best = timed(fn, fargs, args.repeats)
-        us = 1e6 * best / (args.steps * args.batch) / per
+        us = 1e6 * best / (args.steps * args.batch)
         rows.append(dict(part=part, name=name, compile_s=compile_s, best_s=best,
                          us_per_agent_step=us))
         print(f"| {part} | {name} | {us:.2f} | {compile_s:.1f} | - |", flush=True)

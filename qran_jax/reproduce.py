@@ -469,9 +469,9 @@ CLEAR_EVERY = 8  # experiments between two clears of JAX's in-memory caches on t
 def kept_run(exp: Experiment, runs_dir: Path) -> bool:
     """Whether ``runs_dir`` holds a finished run of exactly ``exp``'s config (``--keep``)."""
     path = runs_dir / exp.name
-    if not (path / "summary.json").is_file():
+    if not all((path / f).is_file() for f in ("summary.json", "metrics.npz", "config.json")):
         return False
-    meta = results_mod.load_run(path).meta
+    meta = json.loads((path / "config.json").read_text()).get("reproduce") or {}  # as RunData.meta
     return meta.get("config_hash") == provenance_mod.config_hash(exp.config.to_dict())
 
 
