@@ -186,8 +186,7 @@ class VecRAN:
         x, target = x.astype(self.dtype), np.asarray(target).astype(self.dtype)
         diffs, r2, phi, active = self._phi(x)
         err = target - (np.einsum("bk,bk->b", phi, self.weights[:, : phi.shape[1]]) + self.bias)
-        # initial=inf: no active slot anywhere (the first step) gives ell = inf, not an error.
-        ell = np.sqrt(np.min(np.where(active, r2, np.inf), axis=1, initial=np.inf))
+        ell = self._nearest(r2, active)
         novel = (np.abs(err) > self.thr) & (ell > self.d)
         first = self.count == 0
         grow = novel & ~first & (self.count < self.cap)
@@ -198,6 +197,19 @@ class VecRAN:
         self.n += 1
         self.d = np.maximum(self.d_max * np.exp(-self.n / self.tau), self.d_min)  # eq. (11)
         return err
+
+    @staticmethod
+    def _nearest(r2: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """[B] distance to each agent's nearest active centre (eq. 9's ell); inf with none.
+
+        The minimum runs in float64 on an explicit copy: it is compared with the float64 d of
+        eq. (11) anyway, and a float32 masked reduction gave no growth at all on one CI machine
+        (not reproduced here), where float64 agreed with the sequential runs.
+        """
+        masked = np.where(active, r2.astype(np.float64), np.inf)
+        if masked.shape[1] == 0:  # the first step: no slot yet
+            return np.full(len(masked), np.inf)
+        return np.sqrt(masked.min(axis=1))
 
     def _lms(self, diffs: list[np.ndarray], phi: np.ndarray, step: np.ndarray) -> None:
         """Eq. (10) for every agent, from the pre-update parameters, with step [B] = eta err.

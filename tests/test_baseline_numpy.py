@@ -104,7 +104,8 @@ def test_vectorized_matches_independent_sequential_runs(sequential, dtype, tol):
     assert stats.batch == B and stats.steps == T
     assert stats.episodes == sum(int((s.terminated | s.truncated).sum()) for _, s in sequential)
     assert stats.goals == sum(int((s.terminated & (s.reward > 0)).sum()) for _, s in sequential)
-    assert stats.max_neurons == max(net.count for net, _ in sequential)
+    assert np.isfinite(steps.error).all() and np.isfinite(net.weights).all()
+    assert stats.max_neurons == max(net.count for net, _ in sequential), net.count
     for b, (seq_net, seq) in enumerate(sequential):
         # The env does not depend on the learner (the linear prior acts): same trajectory.
         np.testing.assert_allclose(steps.obs[:, b], seq.obs, rtol=0, atol=1e-12)
