@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from qran_jax import __version__
-from qran_jax.run import compile_cache, cpu_target
+from qran_jax.run import compile_cache, cpu_devices, cpu_target
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -500,7 +500,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         try:
             cpu_target.apply()
-        except ValueError as err:  # a bad QRAN_CPU_ISA
+            cpu_devices.apply()
+        except ValueError as err:  # a bad QRAN_CPU_ISA or QRAN_CPU_DEVICES
             raise UsageError(str(err)) from None
         return args.func(args)
     except (UsageError, ConfigError, FileNotFoundError, FileExistsError) as err:

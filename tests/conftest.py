@@ -34,6 +34,9 @@ def _compile_cache_in_tmp(tmp_path_factory):
     path.mkdir(exist_ok=True)
     mp = pytest.MonkeyPatch()
     mp.setenv("QRAN_COMPILE_CACHE", str(path))
+    # One CPU device per test process (the xdist workers share the cores already), whichever
+    # test first calls `qran` in it; tests that need several devices ask for them themselves.
+    mp.setenv("QRAN_CPU_DEVICES", "1")
     compile_cache.enable(path)
     yield
     mp.undo()

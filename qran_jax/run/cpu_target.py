@@ -71,7 +71,8 @@ def _flag_in(flags: str) -> str | None:
     return None
 
 
-def _backend_started() -> bool:
+def backend_started() -> bool:
+    """Whether JAX's backends have started (after which XLA_FLAGS and device counts are fixed)."""
     if "jax" not in sys.modules:  # no backend without jax; importing it here would cost start-up
         return False
     try:
@@ -101,7 +102,7 @@ def apply() -> str:
         cap = "native"  # XLA knows no ISA names for other architectures
     elif own is not None:
         cap = own
-    elif _backend_started():
+    elif backend_started():
         cap = "unknown (the CPU backend started before qran_jax was imported)"
         print(f"qran_jax: warning: the XLA CPU backend started before qran_jax was imported, so "
               f"{FLAG}={want} was not applied: floats may differ from other CPU models' "

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import sys
 import time
 from collections.abc import Callable
@@ -80,7 +81,8 @@ def with_keys(setup: Setup) -> Setup:
 @cpu_tuning.jit(static_argnames=("n_episodes", "needs_sup"))
 def init_batch(setups: Setup, n_episodes: int, needs_sup: bool) -> Agent:
     """``init_agent`` for every row of ``setups`` (raw keys)."""
-    return jax.vmap(lambda s: init_agent(with_keys(s), n_episodes, needs_sup))(setups)
+    return sharding.per_device(jax.vmap(lambda s: init_agent(with_keys(s), n_episodes,
+                                                             needs_sup)))(setups)
 
 
 def reset_slots(batch: int) -> int:
@@ -121,13 +123,16 @@ def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> 
     scanned per agent (up to XLA's rounding: it fuses the two programs differently), with resets
     only where an episode ended.
     """
-    keyed = with_keys(setups)
+    def local(setups: Setup, agents: Agent) -> Agent:
+        keyed = with_keys(setups)
 
-    def body(a: Agent, _) -> tuple[Agent, None]:
-        a, pending = jax.vmap(lambda s, x: advance(s, x, n_episodes))(keyed, a)
-        return reset_batch(keyed, a, pending), None
+        def body(a: Agent, _) -> tuple[Agent, None]:
+            a, pending = jax.vmap(lambda s, x: advance(s, x, n_episodes))(keyed, a)
+            return reset_batch(keyed, a, pending), None
 
-    return jax.lax.scan(body, agents, None, length=n_steps)[0]
+        return jax.lax.scan(body, agents, None, length=n_steps)[0]
+
+    return sharding.per_device(local)(setups, agents)
 
 
 @cpu_tuning.jit(static_argnames=("n_poses", "names"))
@@ -137,15 +142,28 @@ def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n
 
     One program for all controllers (``index`` is traced) and for outcomes and trajectories:
     the steps run for all episodes at once until every one has ended (or ``t_max``), and the
-    rows of agents ``rows`` are kept at each step.
+    rows of agents ``rows`` are kept at each step. Each device runs its own agents
+    (``sharding.per_device``) and keeps the k rows of ``rows`` as its own: those of its agents
+    carry their steps, the others an empty mask (``trajectory_slots`` picks the right ones).
 
     Returns:
-      (``Outcome`` of [agents, P], trajectories [k, P, t_max, F] (the task's
-      ``trajectory_fields``) and their
-      [k, P, t_max] mask of the steps before each episode ended), k = ``len(rows)``.
+      (``Outcome`` of [agents, P], trajectories [D k, P, t_max, F] (the task's
+      ``trajectory_fields``) and their [D k, P, t_max] mask of the steps before each episode
+      ended), k = ``len(rows)``, D the device count.
     """
+    local = functools.partial(_eval_local, n_poses=n_poses, names=names)
+    return sharding.per_device(local, replicated=(3, 4))(setups, nets, priors, index, rows)
+
+
+def _eval_local(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n_poses: int,
+                names: tuple[str, ...]):
+    """``eval_batch`` on one device's agents."""
     keyed = jax.vmap(with_keys)(setups)
     t_max = setups.cond.env.t_max
+    n_local = jax.tree.leaves(setups)[0].shape[0]
+    own = rows - sharding.row_offset(n_local)
+    mine = ((own >= 0) & (own < n_local))[:, None]
+    own = jnp.clip(own, 0, n_local - 1)
     start = jax.vmap(lambda s: jax.vmap(lambda p: eval_start(s, p))(jnp.arange(n_poses)))(keyed)
     step = jax.vmap(jax.vmap(lambda s, n, pr, c, t: eval_step(s, n, pr, c, t, names, index),
                              in_axes=(None, None, None, 0, None)),
@@ -157,9 +175,9 @@ def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n
 
     def body(loop):
         t, carry, traj, mask = loop
-        live = ~carry.done[rows]
+        live = ~carry.done[own] & mine
         carry, row = step(keyed, nets, priors, carry, t)
-        return (t + 1, carry, traj.at[t].set(row[rows]), mask.at[t].set(live))
+        return (t + 1, carry, traj.at[t].set(row[own]), mask.at[t].set(live))
 
     _, carry, traj, mask = jax.lax.while_loop(
         lambda loop: (loop[0] < t_max) & jnp.any(~loop[1].done), body,
@@ -167,20 +185,26 @@ def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n
     return carry.out, (jnp.moveaxis(traj, 0, 2), jnp.moveaxis(mask, 0, 2))
 
 
+def trajectory_slots(rows: np.ndarray, n_agents: int) -> np.ndarray:
+    """Where ``eval_batch``'s trajectories hold each of ``rows`` (of ``n_agents`` padded
+    agents): device d's k rows come d-th, and agent r is on device r // (n_agents / D)."""
+    n_local = n_agents // jax.device_count()
+    return (np.asarray(rows) // n_local) * len(rows) + np.arange(len(rows))
+
+
 @cpu_tuning.jit
 def outside_batch(setups: Setup, nets) -> jax.Array:
     """[rows] share of each agent's active neurons centred outside the input box."""
-    return jax.vmap(lambda s, n: policy_probe.centres_outside_box(s.cond.ran, n, s.cond.q))(
-        setups, nets)
+    return sharding.per_device(jax.vmap(
+        lambda s, n: policy_probe.centres_outside_box(s.cond.ran, n, s.cond.q)))(setups, nets)
 
 
 @cpu_tuning.jit(static_argnames=("n_grid",))
 def health_batch(setups: Setup, nets, health, n_grid: int) -> dict[str, jax.Array]:
     """``policy_probe.health`` of every row: [rows] measures and flags (``HEALTH_NAMES``)."""
     task = task_of(setups.cond)
-    return jax.vmap(lambda s, n, h: policy_probe.health(task, s.cond.ran, n, s.cond.q,
-                                                        s.cond.env, h, n_grid))(
-        setups, nets, health)
+    return sharding.per_device(jax.vmap(lambda s, n, h: policy_probe.health(
+        task, s.cond.ran, n, s.cond.q, s.cond.env, h, n_grid)))(setups, nets, health)
 
 
 @cpu_tuning.jit(static_argnames=("n_grid",))
@@ -500,7 +524,8 @@ class Program:
                                            jnp.int32(index), rows, exp.eval_poses, names)
             outcomes[which] = jax.tree.map(lambda x: x[:n_real], sharding.gather(out))
             if len(rows):
-                trajectories[which] = (np.asarray(traj), np.asarray(mask))
+                slots = trajectory_slots(rows, jax.tree.leaves(setups)[0].shape[0])
+                trajectories[which] = (np.asarray(traj)[slots], np.asarray(mask)[slots])
         return outcomes, trajectories
 
     def _trajectory_row_ids(self, group: Group) -> np.ndarray:

@@ -9,6 +9,8 @@ device count.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import numpy as np
@@ -40,6 +42,36 @@ def seed_mesh() -> Mesh:
     array the env builds, e.g. in ``jnp.stack`` of a batched and an unbatched value.)
     """
     return jax.make_mesh((jax.device_count(),), (AXIS,), axis_types=(AxisType.Auto,))
+
+
+def per_device(fun: Callable, replicated: tuple[int, ...] = ()) -> Callable:
+    """``fun`` over each device's rows of its arguments, with no communication between devices:
+    ``jax.shard_map`` over ``seed_mesh`` when there are several devices, else ``fun`` itself.
+
+    Every leaf of every argument has the seed axis first, except the arguments at positions
+    ``replicated``, which every device gets whole; every output leaf is the devices' rows
+    concatenated. Whatever ``fun`` computes across rows (a loop until every episode has ended, a
+    count of the agents to reset) it computes over the device's own rows. Under plain ``jit``
+    such a step needs every device's rows each time (a cross-device reduction per loop
+    iteration), which made two CPU devices slower than one.
+    """
+    if jax.device_count() == 1:
+        return fun
+
+    def call(*args: Any) -> Any:
+        specs = tuple(PartitionSpec() if i in replicated else PartitionSpec(AXIS)
+                      for i in range(len(args)))
+        return jax.shard_map(fun, mesh=seed_mesh(), in_specs=specs,
+                             out_specs=PartitionSpec(AXIS), check_vma=False)(*args)
+
+    return call
+
+
+def row_offset(n_local: int) -> jax.Array | int:
+    """The global index of this device's first row inside ``per_device`` (0 on one device)."""
+    if jax.device_count() == 1:
+        return 0
+    return jax.lax.axis_index(AXIS) * n_local
 
 
 def padded_size(n: int, n_devices: int | None = None) -> int:

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qran_jax.base.stats import rate_diff, rate_stats, steps_diff, steps_stats
-from qran_jax.run import cpu_tuning
+from qran_jax.run import cpu_tuning, sharding
 from qran_jax.run.agent import POSES
 from qran_jax.study import value_probe
 from qran_jax.tasks import docking
@@ -118,11 +118,12 @@ def base_episode(pose_key: jax.Array, noise_key: jax.Array, env_params: EnvParam
     return Episode(c.goal, c.t, c.ret, c.d, c.departures, jnp.zeros((0,), jnp.float32))
 
 
-@cpu_tuning.jit(static_argnames=("actions", "n_poses", "period", "rollouts"))
+@cpu_tuning.jit(static_argnames=("actions", "period", "rollouts"))
 def _headroom(env_params: EnvParams, controller_params: ControllerParams,
-              actions: tuple[float, ...], gamma: jax.Array, key: jax.Array, n_poses: int,
+              actions: tuple[float, ...], gamma: jax.Array, key: jax.Array, poses: jax.Array,
               period: int, rollouts: int) -> tuple[Episode, Episode]:
-    """The compiled comparison (see ``headroom``)."""
+    """The compiled comparison (see ``headroom``) from the pose indices ``poses`` [P], each
+    device its own share of them (``sharding.per_device``)."""
     def pose(i: jax.Array) -> tuple[Episode, Episode]:
         pose_key = jax.random.fold_in(jax.random.fold_in(key, POSES), i)
         _, noise_key = value_probe.trajectory_keys(key, i)
@@ -131,7 +132,7 @@ def _headroom(env_params: EnvParams, controller_params: ControllerParams,
                                  controller_params, actions, gamma, period, rollouts),
                 base_episode(pose_key, noise_key, env_params, controller_params, actions, gamma))
 
-    return jax.vmap(pose)(jnp.arange(n_poses))
+    return sharding.per_device(jax.vmap(pose))(poses)
 
 
 def headroom(env_params: EnvParams, controller_params: ControllerParams,
@@ -155,8 +156,11 @@ def headroom(env_params: EnvParams, controller_params: ControllerParams,
     for name, v in (("n_poses", n_poses), ("period", period), ("rollouts", rollouts)):
         if v < 1:
             raise ValueError(f"{name} = {v}: must be at least 1")
-    return _headroom(env_params, controller_params, tuple(float(a) for a in actions),
-                     jnp.float32(gamma), key, n_poses, period, rollouts)
+    poses = sharding.shard(sharding.pad(np.arange(n_poses, dtype=np.int32),
+                                        sharding.padded_size(n_poses)), sharding.seed_mesh())
+    out = _headroom(env_params, controller_params, tuple(float(a) for a in actions),
+                    jnp.float32(gamma), key, poses, period, rollouts)
+    return jax.tree.map(lambda x: x[:n_poses], sharding.gather(out))
 
 
 def summarize(improved: Episode, base: Episode) -> dict[str, Any]:

@@ -40,7 +40,7 @@ from qran_jax.base.stats import rate_diff, rate_stats, steps_diff, steps_stats
 from qran_jax.learn import batch
 from qran_jax.learn import features as feat
 from qran_jax.learn.qlearning import behaviour_action
-from qran_jax.run import cpu_tuning
+from qran_jax.run import cpu_tuning, sharding
 from qran_jax.run.agent import POSES
 from qran_jax.run.atomic import write_json
 from qran_jax.study.value_probe import prior_action
@@ -321,13 +321,26 @@ def _episode(pose_key, noise_key, env, act, hold):
     return goal, t
 
 
-@cpu_tuning.jit(static_argnames=("actions", "hold", "n_poses", "which"))
 def evaluate(root: jax.Array, seed_keys: jax.Array, env: EnvParams, cp: ControllerParams,
              actions: tuple[float, ...], cfg: feat.FeatureConfig, thetas: jax.Array, hold: int,
              n_poses: int, which: str) -> Outcome:
     """[S, P] outcomes of ``which`` ("learned": greedy on thetas [S, D], holding H steps;
     "behaviour": the prior discretized; "linear": eq. (15)) from the shared poses of ``root``,
-    with seed s's noise keys (the same for every controller: paired)."""
+    with seed s's noise keys (the same for every controller: paired). Each device runs its
+    share of the seeds (``sharding.per_device``)."""
+    n = seed_keys.shape[0]
+    rows = sharding.shard(sharding.pad((np.asarray(jax.random.key_data(seed_keys)),
+                                        np.asarray(thetas)), sharding.padded_size(n)),
+                          sharding.seed_mesh())
+    out = _evaluate(root, *rows, env, cp, actions, cfg, hold, n_poses, which)
+    return jax.tree.map(lambda x: jnp.asarray(x[:n]), sharding.gather(out))
+
+
+@cpu_tuning.jit(static_argnames=("actions", "hold", "n_poses", "which"))
+def _evaluate(root: jax.Array, seed_data: jax.Array, thetas: jax.Array, env: EnvParams,
+              cp: ControllerParams, actions: tuple[float, ...], cfg: feat.FeatureConfig,
+              hold: int, n_poses: int, which: str) -> Outcome:
+    """``evaluate`` of the seeds' raw key data ``seed_data`` [S, 2] and ``thetas``."""
     acts = jnp.asarray(actions, jnp.float32)
 
     def one(seed_key, theta, i):
@@ -340,9 +353,12 @@ def evaluate(root: jax.Array, seed_keys: jax.Array, env: EnvParams, cp: Controll
             return _episode(pose_key, noise, env, lambda o: acts[prior_action(o, cp, actions)], 1)
         return _episode(pose_key, noise, env, lambda o: controllers.linear(o, cp), 1)
 
-    goal, steps = jax.vmap(lambda k, th: jax.vmap(lambda i: one(k, th, i))(
-        jnp.arange(n_poses)))(seed_keys, thetas)
-    return Outcome(goal, steps)
+    def local(seed_data, thetas):
+        keys = jax.random.wrap_key_data(seed_data)
+        return Outcome(*jax.vmap(lambda k, th: jax.vmap(lambda i: one(k, th, i))(
+            jnp.arange(n_poses)))(keys, thetas))
+
+    return sharding.per_device(local)(seed_data, thetas)
 
 
 def sign_agreement(cfg: feat.FeatureConfig, thetas: jax.Array, probe_s: np.ndarray,

@@ -39,7 +39,7 @@ import numpy as np
 
 from qran_jax.base.stats import t_interval
 from qran_jax.learn.qlearning import behaviour_action
-from qran_jax.run import cpu_tuning
+from qran_jax.run import cpu_tuning, sharding
 from qran_jax.run.atomic import atomic_dir
 from qran_jax.tasks import docking
 from qran_jax.tasks.docking import EnvParams, EnvState, controllers
@@ -252,13 +252,14 @@ def rollout_keys(key: jax.Array, rollouts: int) -> jax.Array:
     return jax.vmap(lambda r: jax.random.fold_in(key, r))(jnp.arange(rollouts))
 
 
-@cpu_tuning.jit(static_argnames=("actions", "n_trajectories", "states_per_trajectory",
-                                  "rollouts"))
+@cpu_tuning.jit(static_argnames=("actions", "states_per_trajectory", "rollouts"))
 def _action_gaps(env_params: EnvParams, controller_params: ControllerParams,
                  actions: tuple[float, ...], gamma: jax.Array, key: jax.Array,
-                 n_trajectories: int, states_per_trajectory: int, hold: jax.Array,
-                 epsilon: jax.Array, rollouts: int) -> GapProbe:
-    """The compiled probe (see ``action_gaps``)."""
+                 trajectories: jax.Array, states_per_trajectory: int, hold: jax.Array,
+                 epsilon: jax.Array, rollouts: int) -> tuple[jax.Array, ...]:
+    """The compiled probe (see ``action_gaps``) of the trajectory indices ``trajectories``
+    [N], each device its own share of them (``sharding.per_device``): the ``GapProbe`` fields
+    but the last."""
     def trajectory(i: jax.Array):
         reset_key, noise_key = trajectory_keys(key, i)
         _, state = docking.reset(reset_key, env_params)
@@ -271,17 +272,20 @@ def _action_gaps(env_params: EnvParams, controller_params: ControllerParams,
             k, s, a, env_params, controller_params, actions, gamma, hold, epsilon, ~ok))(keys))(
                 jnp.arange(len(actions)))
 
-    idx, jdx = jnp.arange(n_trajectories), jnp.arange(states_per_trajectory)
-    rec, times, valid, length, goal, visits = jax.vmap(trajectory)(idx)
-    qr = jax.vmap(lambda i, r, v: jax.vmap(lambda j, s, ok: state_values(i, j, s, ok))(
-        jdx, r, v))(idx, rec, valid)
-    obs = rec.obs
-    pi = prior_action(obs, controller_params, actions)
-    nan = jnp.float32(jnp.nan)
-    qr = jnp.where(valid[..., None, None], qr, nan)
-    return GapProbe(jnp.mean(qr, -1), qr, jnp.where(valid[..., None], obs, nan),
-                    jnp.where(valid, switching_variable(obs, controller_params), nan),
-                    valid, times, pi, visits, length, goal, jnp.asarray(actions, jnp.float32))
+    def local(idx: jax.Array) -> tuple[jax.Array, ...]:
+        jdx = jnp.arange(states_per_trajectory)
+        rec, times, valid, length, goal, visits = jax.vmap(trajectory)(idx)
+        qr = jax.vmap(lambda i, r, v: jax.vmap(lambda j, s, ok: state_values(i, j, s, ok))(
+            jdx, r, v))(idx, rec, valid)
+        obs = rec.obs
+        pi = prior_action(obs, controller_params, actions)
+        nan = jnp.float32(jnp.nan)
+        qr = jnp.where(valid[..., None, None], qr, nan)
+        return (jnp.mean(qr, -1), qr, jnp.where(valid[..., None], obs, nan),
+                jnp.where(valid, switching_variable(obs, controller_params), nan),
+                valid, times, pi, visits, length, goal)
+
+    return sharding.per_device(local)(trajectories)
 
 
 def action_gaps(env_params: EnvParams, controller_params: ControllerParams,
@@ -319,9 +323,14 @@ def action_gaps(env_params: EnvParams, controller_params: ControllerParams,
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon = {epsilon}: allowed: 0 to 1")
     actions = tuple(float(a) for a in actions)
-    return _action_gaps(env_params, controller_params, actions, jnp.float32(gamma), key,
-                        n_trajectories, states_per_trajectory, jnp.int32(hold),
-                        jnp.float32(epsilon), rollouts)
+    idx = sharding.shard(sharding.pad(np.arange(n_trajectories, dtype=np.int32),
+                                      sharding.padded_size(n_trajectories)), sharding.seed_mesh())
+    fields = _action_gaps(env_params, controller_params, actions, jnp.float32(gamma), key, idx,
+                          states_per_trajectory, jnp.int32(hold), jnp.float32(epsilon),
+                          rollouts)
+    if jax.device_count() > 1:
+        fields = tuple(jnp.asarray(x[:n_trajectories]) for x in sharding.gather(fields))
+    return GapProbe(*fields, jnp.asarray(actions, jnp.float32))
 
 
 def abs_gap(probe: GapProbe) -> np.ndarray:
