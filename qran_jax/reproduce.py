@@ -35,6 +35,7 @@ process) skips the XLA compilations of the first. ``--compile-cache DIR`` moves 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -827,22 +828,28 @@ def main(args: argparse.Namespace) -> int:
 
     profile_label = args.profile or "as in configs/paper (paper)"
     diverged: list[tuple[Experiment, str]] = []
+    parts: dict[str, dict[str, float]] = {}
     if not args.report_only:
         print(f"qran reproduce: {len(experiments)} experiment{'s' if len(experiments) != 1 else ''} "
               f"({', '.join(e.name for e in experiments)}) on {jax.devices()[0].device_kind}, "
               f"compilation cache {cache or 'off'}", file=sys.stderr, flush=True)
-        diverged = run_all(experiments, out / "runs", profile_label, args.verbose,
-                           keep=args.keep)
+        with part_clock("claims", parts):
+            diverged = run_all(experiments, out / "runs", profile_label, args.verbose,
+                               keep=args.keep)
         if args.headroom_poses > 0:
-            run_headroom(headroom_targets(experiments, config_dir), out / "runs",
-                         args.headroom_poses)
+            with part_clock("headroom", parts):
+                run_headroom(headroom_targets(experiments, config_dir), out / "runs",
+                             args.headroom_poses)
         if args.line_trajectories > 0:
-            run_line(experiments, out / "runs", args.line_trajectories, config_dir)
+            with part_clock("switching-line probes", parts):
+                run_line(experiments, out / "runs", args.line_trajectories, config_dir)
         if learners is not None:
-            run_learners(experiments, out / "runs", learners)
+            with part_clock("learners beside the claims", parts):
+                run_learners(experiments, out / "runs", learners)
         if ladder is not None:
             (out / "runs").mkdir(parents=True, exist_ok=True)
-            ladder_mod.run(*ladder, out / "runs", args.seeds or ladder_mod.SEEDS)
+            with part_clock("ladder", parts):
+                ladder_mod.run(*ladder, out / "runs", args.seeds or ladder_mod.SEEDS)
     if jax.process_index() != 0:
         return 0
     provenance = {
@@ -851,14 +858,29 @@ def main(args: argparse.Namespace) -> int:
         "wall_s": time.perf_counter() - start, "compile_cache": str(cache) if cache else None,
         "profile": args.profile or "paper (configs/paper)", "dynamics": args.dynamics,
         "claims": claims, "studies": studies, "controls": controls,
-        "ladder": ladder is not None,
+        "ladder": ladder is not None, "parts": parts,
     }
+    t_report = time.perf_counter()
     path, n_fig = write_report(out, [*claims, *studies, *controls,
                                      *([ladder_mod.LADDER_ID] if ladder else [])],
                                args.dynamics, provenance, command_line(args))
+    now = time.perf_counter()
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
-          f"({_fmt_s(time.perf_counter() - start)})")
+          f"({_fmt_s(now - start)}; the report {_fmt_s(now - t_report)})")
     return _divergence_status(diverged, out, args.strict)
+
+
+@contextlib.contextmanager
+def part_clock(name: str, parts: dict[str, dict[str, float]], stream=None):
+    """Times one part of the reproduction into ``parts[name]`` (wall and compile seconds) and
+    prints a line when it ends."""
+    t0 = time.perf_counter()
+    with compile_cache.CompileClock() as clock:
+        yield
+    wall = time.perf_counter() - t0
+    parts[name] = {"wall_s": round(wall, 1), "compile_s": round(clock.seconds, 1)}
+    print(f"[{name}] done in {_fmt_s(wall)} ({_fmt_s(clock.seconds)} of it compiling)",
+          file=stream or sys.stderr, flush=True)
 
 
 def _divergence_status(diverged: Sequence[tuple[Experiment, str]], out: Path,

@@ -60,7 +60,7 @@ class _Carry(NamedTuple):
     gaps: jax.Array
 
 
-def _hold(noise_key: jax.Array, c: _Carry, a: jax.Array, h: int, env_params: EnvParams,
+def _hold(noise_key: jax.Array, c: _Carry, a: jax.Array, h: jax.Array | int, env_params: EnvParams,
           actions: tuple[float, ...], gamma: jax.Array) -> _Carry:
     """Steps the episode with action ``a`` for up to ``h`` steps (fewer if it ends)."""
     def body(i, c):
@@ -77,11 +77,12 @@ def _hold(noise_key: jax.Array, c: _Carry, a: jax.Array, h: int, env_params: Env
 
 def improved_episode(pose_key: jax.Array, noise_key: jax.Array, rollout_key: jax.Array,
                      env_params: EnvParams, controller_params: ControllerParams,
-                     actions: tuple[float, ...], gamma: jax.Array, period: int,
+                     actions: tuple[float, ...], gamma: jax.Array, period: jax.Array | int,
                      rollouts: int) -> Episode:
-    """One episode of pi' from the pose of ``pose_key`` (module docstring)."""
+    """One episode of pi' from the pose of ``pose_key`` (module docstring). ``period`` may be
+    traced: the gaps have room for a decision at every step."""
     _, state = docking.reset(pose_key, env_params)
-    n_dec = env_params.t_max // period + 1
+    n_dec = env_params.t_max + 1
     idx = jnp.arange(len(actions))
 
     def decide(c: _Carry) -> _Carry:
@@ -118,10 +119,10 @@ def base_episode(pose_key: jax.Array, noise_key: jax.Array, env_params: EnvParam
     return Episode(c.goal, c.t, c.ret, c.d, c.departures, jnp.zeros((0,), jnp.float32))
 
 
-@cpu_tuning.jit(static_argnames=("actions", "period", "rollouts"))
+@cpu_tuning.jit(static_argnames=("actions", "rollouts"))
 def _headroom(env_params: EnvParams, controller_params: ControllerParams,
               actions: tuple[float, ...], gamma: jax.Array, key: jax.Array, poses: jax.Array,
-              period: int, rollouts: int) -> tuple[Episode, Episode]:
+              period: jax.Array, rollouts: int) -> tuple[Episode, Episode]:
     """The compiled comparison (see ``headroom``) from the pose indices ``poses`` [P], each
     device its own share of them (``sharding.per_device``)."""
     def pose(i: jax.Array) -> tuple[Episode, Episode]:
@@ -159,8 +160,8 @@ def headroom(env_params: EnvParams, controller_params: ControllerParams,
     poses = sharding.shard(sharding.pad(np.arange(n_poses, dtype=np.int32),
                                         sharding.padded_size(n_poses)), sharding.seed_mesh())
     out = _headroom(env_params, controller_params, tuple(float(a) for a in actions),
-                    jnp.float32(gamma), key, poses, period, rollouts)
-    return jax.tree.map(lambda x: x[:n_poses], sharding.gather(out))
+                    jnp.float32(gamma), key, poses, jnp.int32(period), rollouts)
+    return jax.tree.map(lambda x: jnp.asarray(x[:n_poses]), sharding.gather(out))
 
 
 def summarize(improved: Episode, base: Episode) -> dict[str, Any]:

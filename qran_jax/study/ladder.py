@@ -228,7 +228,6 @@ def options(steps: _Step, gamma: float, hold: int) -> batch.Transitions:
                              steps.live[first] & steps.decision[first])
 
 
-@cpu_tuning.jit(static_argnames=("actions", "hold", "episodes"))
 def collect(key: jax.Array, env: EnvParams, cp: ControllerParams, actions: tuple[float, ...],
             gamma: jax.Array, epsilon: jax.Array, hold: int, episodes: int
             ) -> batch.Transitions:
@@ -239,6 +238,29 @@ def collect(key: jax.Array, env: EnvParams, cp: ControllerParams, actions: tuple
     per = jax.vmap(lambda k: options(behaviour_episode(k, env, cp, actions, epsilon, hold),
                                      gamma, hold))(keys)
     return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), per)
+
+
+def collect_seeds(seed_keys: jax.Array, env: EnvParams, cp: ControllerParams,
+                  actions: tuple[float, ...], gamma: jax.Array, epsilon: jax.Array, hold: int,
+                  episodes: int) -> list[batch.Transitions]:
+    """``collect`` of every seed key [S] in one program, each device its share of the seeds:
+    the S seeds' data as host arrays."""
+    n = seed_keys.shape[0]
+    rows = sharding.shard(sharding.pad(np.asarray(jax.random.key_data(seed_keys)),
+                                       sharding.padded_size(n)), sharding.seed_mesh())
+    data = sharding.gather(_collect_seeds(rows, env, cp, actions, gamma, epsilon, hold,
+                                          episodes))
+    return [jax.tree.map(lambda x, i=i: x[i], data) for i in range(n)]
+
+
+@cpu_tuning.jit(static_argnames=("actions", "hold", "episodes"))
+def _collect_seeds(seed_data: jax.Array, env: EnvParams, cp: ControllerParams,
+                   actions: tuple[float, ...], gamma: jax.Array, epsilon: jax.Array, hold: int,
+                   episodes: int) -> batch.Transitions:
+    """``collect_seeds`` of the seeds' raw key data [S, 2]."""
+    return sharding.per_device(jax.vmap(lambda k: collect(
+        jax.random.wrap_key_data(k), env, cp, actions, gamma, epsilon, hold, episodes)))(
+            seed_data)
 
 
 def compact(data: Sequence[batch.Transitions], rows: int) -> batch.Transitions:
@@ -448,8 +470,8 @@ def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None,
     for (eps, hold), cells in _by_data(spec.cells).items():
         t0 = time.perf_counter()
         most = max(c.episodes for c in cells)
-        data = [collect(k, cfg.env, cfg.controller, acts, jnp.float32(cfg.qlearning.gamma),
-                        jnp.float32(eps), hold, most) for k in seed_keys]
+        data = collect_seeds(seed_keys, cfg.env, cfg.controller, acts,
+                             jnp.float32(cfg.qlearning.gamma), jnp.float32(eps), hold, most)
         per_episode = data[0].mask.shape[0] // most
         print(f"[ladder] data: epsilon {eps:g}, H = {hold}, {seeds} seeds x {most} episodes "
               f"({time.perf_counter() - t0:.0f} s)", file=stream, flush=True)

@@ -576,8 +576,12 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
             f"- wall time: {fmt(provenance.get('wall_s'), '.1f')} s for this invocation; "
             f"{fmt(sum(m.get('wall_s') or 0.0 for m in runs_meta), '.1f')} s for the runs "
             "(the sum of the table's wall s; compiling is the time JAX spent compiling "
-            "programs or loading them from the persistent cache)", ""]
-    out += ["| run | config sha256 | seeds | dynamics | profile | device | wall s | of it "
+            "programs or loading them from the persistent cache)"]
+    if provenance.get("parts"):
+        out.append("- parts, before this report: " + "; ".join(
+            f"{name} {fmt(p['wall_s'], '.1f')} s ({fmt(p['compile_s'], '.1f')} s compiling)"
+            for name, p in provenance["parts"].items()))
+    out += ["", "| run | config sha256 | seeds | dynamics | profile | device | wall s | of it "
             "compiling s |", "|---|---|---|---|---|---|---|---|"]
     for m in runs_meta:
         out.append(f"| {m['run']} | `{m['config_hash'][:16]}` | "
