@@ -551,7 +551,8 @@ def group_timing(run: RunData, c: int) -> dict[str, Any] | None:
 
 def basis_cost_rows(cost: Mapping[str, Any] | None) -> list[Row]:
     """The basis's own cost (``study.basis_cost``): the time saved per slot of a RAN update at
-    equal capacity, paired by repeat, and each basis's ns per slot (none if not measured)."""
+    equal capacity, paired by repeat (a primary row: what Section III claims), and each basis's
+    ns per slot (none if not measured)."""
     if not cost:
         return []
     g, q = (np.asarray(cost["ns_per_slot"][b], float) for b in ("gaussian", "quadratic"))
@@ -563,7 +564,8 @@ def basis_cost_rows(cost: Mapping[str, Any] | None) -> list[Row]:
     rows = [Row("the basis's own cost: time saved per slot of a RAN update at equal capacity",
                 "faster (Section III)", f"{fmt(100 * saving, '+.1f')}% [{fmt(100 * ci[0], '+.1f')}"
                 f", {fmt(100 * ci[1], '+.1f')}]% ({where})",
-                f"Mann-Whitney {fmt_p(mannwhitney_p(g, q))}", verdict_effect(*ci, MARGIN_SPEED, +1))]
+                f"Mann-Whitney {fmt_p(mannwhitney_p(g, q))}", verdict_effect(*ci, MARGIN_SPEED, +1),
+                True)]
     for name, x in (("Gaussian", g), ("quadratic", q)):
         rows.append(Row(f"{name}: ns per slot of a RAN update", "(not reported)",
                         f"{fmt(np.median(x), '.2f')} (median of {x.size})", "-", NO_VERDICT))
@@ -579,11 +581,15 @@ def analyze_basis(run: RunData) -> ClaimResult:
                             "ran.basis over both)", "-", INCONCLUSIVE, True))
         return res
     tg, tq = group_timing(run, cg), group_timing(run, cq)
+    own = basis_cost_rows(run.meta.get("basis_cost"))
+    # The whole training step is primary only where the basis's own cost was not measured.
+    end_to_end_primary = not own
     what = "wall time saved per training step by the quadratic basis (relative)"
     saving_text = "time saved: -"
     if tg is None or tq is None or min(len(tg.get("chunk_s", [])), len(tq.get("chunk_s", []))) < 2:
         res.rows.append(Row(what, "faster (Section III)", "- (fewer than 2 timed chunks after "
-                            "the compiling one per basis)", "-", INCONCLUSIVE, True))
+                            "the compiling one per basis)", "-", INCONCLUSIVE,
+                            end_to_end_primary))
     else:
         a, b = np.asarray(tg["chunk_s"], float), np.asarray(tq["chunk_s"], float)
         rng = np.random.default_rng(BOOT_SEED)
@@ -597,7 +603,7 @@ def analyze_basis(run: RunData) -> ClaimResult:
                             f"{fmt(100 * ci[1], '+.1f')}]% (chunk times after compilation, "
                             f"{a.size} and {b.size} chunks)",
                             f"Mann-Whitney (chunk times) {fmt_p(mannwhitney_p(a, b))}",
-                            verdict_effect(*ci, MARGIN_SPEED, +1), True))
+                            verdict_effect(*ci, MARGIN_SPEED, +1), end_to_end_primary))
         for name, g in (("Gaussian", tg), ("quadratic", tq)):
             res.rows.append(Row(f"{name}: training wall time per agent step",
                                 "(not reported)",
@@ -608,7 +614,7 @@ def analyze_basis(run: RunData) -> ClaimResult:
                                 f"program); {fmt(1e6 * g['steady_s_per_step'], '.2f')} us over "
                                 "the chunks after the first",
                                 "-", NO_VERDICT))
-    res.rows += basis_cost_rows(run.meta.get("basis_cost"))
+    res.rows += own
     sg, stg, _ = run.eval("qran", cg)
     sq, stq, _ = run.eval("qran", cq)
     rg, rq = rate_stats(sg), rate_stats(sq)
@@ -623,14 +629,19 @@ def analyze_basis(run: RunData) -> ClaimResult:
                                 f"{fmt(m['mean'], '.1f')} {fmt_ci(m['ci'], '.1f')}", "-",
                                 NO_VERDICT))
     res.paper = "quadratic basis for speed"
+    if own:
+        saving_text = f"own cost: {own[0].ours.split(' (')[0]} per slot; whole step: {saving_text}"
     res.ours = f"Gaussian {fmt(rg['rate'])}, quadratic {fmt(rq['rate'])}; {saving_text}"
     res.notes.append("Both bases compute every one of the capacity's padded slots at every "
                      "step (docs/benchmarks.md), so the saving is that of exp() against a few "
-                     "multiplications, not that of fewer neurons. The primary row times whole "
-                     "training steps, in which the quadratic basis's Q-RAN grows more neurons "
-                     "and so computes more slots; the basis's own cost (not primary) times RAN "
-                     "updates at equal capacity, what Section III claims. The timings come from "
-                     "one machine that may have been shared with other jobs.")
+                     "multiplications, not that of fewer neurons. Section III adopts the "
+                     "quadratic basis because computing many Gaussians is slow: the primary row "
+                     "is the basis's own cost, RAN updates timed at equal capacity. The whole "
+                     "training step (not primary where the own cost was measured) also holds "
+                     "the camera and the rest of the step, and the quadratic basis's Q-RAN "
+                     "grows more neurons, so it computes more slots; with three chunks a basis "
+                     "its interval is wide and its verdict moves from run to run. The timings "
+                     "come from one machine that may have been shared with other jobs.")
     return res
 
 
