@@ -484,6 +484,14 @@ def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any
 # The whole report.
 
 
+def _parts_text(parts: Mapping[str, Mapping[str, float]] | None) -> str:
+    """`` (before this report: claims 270 s, 130 s of it compiling; ...)``, or "" without parts."""
+    if not parts:
+        return ""
+    return " (before this report: " + "; ".join(
+        f"{name} {fmt(p['wall_s'], '.1f')} s, {fmt(p['compile_s'], '.1f')} s of it compiling"
+        for name, p in parts.items()) + ")"
+
 def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
            runs_meta: Sequence[Mapping[str, Any]], command: str = "",
            studies: Sequence[StudyResult] | None = None,
@@ -573,15 +581,12 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
             "- host CPU: " + (cpu_target.describe(dev["cpu"]) if dev.get("cpu") else "not recorded")
             + " (CPU runs are bit-identical only on the same instruction set and jaxlib)",
             f"- JAX persistent compilation cache: {provenance.get('compile_cache') or 'off'}",
-            f"- wall time: {fmt(provenance.get('wall_s'), '.1f')} s for this invocation; "
+            f"- wall time: {fmt(provenance.get('wall_s'), '.1f')} s for this invocation"
+            + _parts_text(provenance.get("parts")) + "; "
             f"{fmt(sum(m.get('wall_s') or 0.0 for m in runs_meta), '.1f')} s for the runs "
             "(the sum of the table's wall s; compiling is the time JAX spent compiling "
-            "programs or loading them from the persistent cache)"]
-    if provenance.get("parts"):
-        out.append("- parts, before this report: " + "; ".join(
-            f"{name} {fmt(p['wall_s'], '.1f')} s ({fmt(p['compile_s'], '.1f')} s compiling)"
-            for name, p in provenance["parts"].items()))
-    out += ["", "| run | config sha256 | seeds | dynamics | profile | device | wall s | of it "
+            "programs or loading them from the persistent cache)", ""]
+    out += ["| run | config sha256 | seeds | dynamics | profile | device | wall s | of it "
             "compiling s |", "|---|---|---|---|---|---|---|---|"]
     for m in runs_meta:
         out.append(f"| {m['run']} | `{m['config_hash'][:16]}` | "
