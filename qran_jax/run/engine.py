@@ -360,10 +360,8 @@ class Program:
 
     def setups(self, group: Group) -> Setup:
         """The group's ``Setup`` rows, padded to the device count and sharded over the seed axis."""
-        rows = make_setups(list(group.conditions), self.experiment.seeds,
-                           self.experiment.root_seed)
-        n_pad = sharding.padded_size(len(group.conditions) * self.experiment.seeds)
-        return sharding.shard(sharding.pad(rows, n_pad), sharding.seed_mesh())
+        return sharding.spread(make_setups(list(group.conditions), self.experiment.seeds,
+                                           self.experiment.root_seed))
 
     def init(self, group: Group, setups: Setup) -> Agent:
         """Fresh agents for the group's (sharded) ``setups``."""
@@ -525,7 +523,8 @@ class Program:
             outcomes[which] = jax.tree.map(lambda x: x[:n_real], sharding.gather(out))
             if len(rows):
                 slots = trajectory_slots(rows, jax.tree.leaves(setups)[0].shape[0])
-                trajectories[which] = (np.asarray(traj)[slots], np.asarray(mask)[slots])
+                traj, mask = sharding.gather((traj, mask))  # each device holds its k rows
+                trajectories[which] = (traj[slots], mask[slots])
         return outcomes, trajectories
 
     def _trajectory_row_ids(self, group: Group) -> np.ndarray:

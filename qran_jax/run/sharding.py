@@ -103,6 +103,13 @@ def shard(tree, mesh: Mesh):
     return jax.tree.map(place, tree)
 
 
+def spread(tree):
+    """Host arrays with one leading row axis, padded to the device count (``pad``) and placed
+    over the mesh's "seed" axis (``shard``): the rows ``per_device`` programs take."""
+    n = jax.tree.leaves(tree)[0].shape[0]
+    return shard(pad(tree, padded_size(n)), seed_mesh())
+
+
 def gather(tree):
     """Brings a (possibly sharded, possibly multi-host) tree back as host NumPy arrays."""
     if jax.process_count() > 1:

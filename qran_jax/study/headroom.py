@@ -157,8 +157,7 @@ def headroom(env_params: EnvParams, controller_params: ControllerParams,
     for name, v in (("n_poses", n_poses), ("period", period), ("rollouts", rollouts)):
         if v < 1:
             raise ValueError(f"{name} = {v}: must be at least 1")
-    poses = sharding.shard(sharding.pad(np.arange(n_poses, dtype=np.int32),
-                                        sharding.padded_size(n_poses)), sharding.seed_mesh())
+    poses = sharding.spread(np.arange(n_poses, dtype=np.int32))
     out = _headroom(env_params, controller_params, tuple(float(a) for a in actions),
                     jnp.float32(gamma), key, poses, jnp.int32(period), rollouts)
     return jax.tree.map(lambda x: jnp.asarray(x[:n_poses]), sharding.gather(out))

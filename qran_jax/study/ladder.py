@@ -246,8 +246,7 @@ def collect_seeds(seed_keys: jax.Array, env: EnvParams, cp: ControllerParams,
     """``collect`` of every seed key [S] in one program, each device its share of the seeds:
     the S seeds' data as host arrays."""
     n = seed_keys.shape[0]
-    rows = sharding.shard(sharding.pad(np.asarray(jax.random.key_data(seed_keys)),
-                                       sharding.padded_size(n)), sharding.seed_mesh())
+    rows = sharding.spread(np.asarray(jax.random.key_data(seed_keys)))
     data = sharding.gather(_collect_seeds(rows, env, cp, actions, gamma, epsilon, hold,
                                           episodes))
     return [jax.tree.map(lambda x, i=i: x[i], data) for i in range(n)]
@@ -351,9 +350,7 @@ def evaluate(root: jax.Array, seed_keys: jax.Array, env: EnvParams, cp: Controll
     with seed s's noise keys (the same for every controller: paired). Each device runs its
     share of the seeds (``sharding.per_device``)."""
     n = seed_keys.shape[0]
-    rows = sharding.shard(sharding.pad((np.asarray(jax.random.key_data(seed_keys)),
-                                        np.asarray(thetas)), sharding.padded_size(n)),
-                          sharding.seed_mesh())
+    rows = sharding.spread((np.asarray(jax.random.key_data(seed_keys)), np.asarray(thetas)))
     out = _evaluate(root, *rows, env, cp, actions, cfg, hold, n_poses, which)
     return jax.tree.map(lambda x: jnp.asarray(x[:n]), sharding.gather(out))
 

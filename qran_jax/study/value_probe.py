@@ -323,8 +323,7 @@ def action_gaps(env_params: EnvParams, controller_params: ControllerParams,
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon = {epsilon}: allowed: 0 to 1")
     actions = tuple(float(a) for a in actions)
-    idx = sharding.shard(sharding.pad(np.arange(n_trajectories, dtype=np.int32),
-                                      sharding.padded_size(n_trajectories)), sharding.seed_mesh())
+    idx = sharding.spread(np.arange(n_trajectories, dtype=np.int32))
     fields = _action_gaps(env_params, controller_params, actions, jnp.float32(gamma), key, idx,
                           states_per_trajectory, jnp.int32(hold), jnp.float32(epsilon),
                           rollouts)
