@@ -871,7 +871,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 @contextlib.contextmanager
-def part_clock(name: str, parts: dict[str, dict[str, float]], stream=None):
+def part_clock(name: str, parts: dict[str, dict[str, float]]):
     """Times one part of the reproduction into ``parts[name]`` (wall and compile seconds) and
     prints a line when it ends."""
     t0 = time.perf_counter()
@@ -880,7 +880,7 @@ def part_clock(name: str, parts: dict[str, dict[str, float]], stream=None):
     wall = time.perf_counter() - t0
     parts[name] = {"wall_s": round(wall, 1), "compile_s": round(clock.seconds, 1)}
     print(f"[{name}] done in {_fmt_s(wall)} ({_fmt_s(clock.seconds)} of it compiling)",
-          file=stream or sys.stderr, flush=True)
+          file=sys.stderr, flush=True)
 
 
 def _divergence_status(diverged: Sequence[tuple[Experiment, str]], out: Path,

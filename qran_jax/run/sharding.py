@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
@@ -108,6 +109,12 @@ def spread(tree):
     over the mesh's "seed" axis (``shard``): the rows ``per_device`` programs take."""
     n = jax.tree.leaves(tree)[0].shape[0]
     return shard(pad(tree, padded_size(n)), seed_mesh())
+
+
+def first_rows(tree, n: int):
+    """The first ``n`` rows of every leaf of a ``per_device`` program's output (the padding of
+    ``spread`` dropped), gathered from the devices, as arrays on the default device."""
+    return jax.tree.map(lambda x: jnp.asarray(x[:n]), gather(tree))
 
 
 def gather(tree):

@@ -160,7 +160,7 @@ def headroom(env_params: EnvParams, controller_params: ControllerParams,
     poses = sharding.spread(np.arange(n_poses, dtype=np.int32))
     out = _headroom(env_params, controller_params, tuple(float(a) for a in actions),
                     jnp.float32(gamma), key, poses, jnp.int32(period), rollouts)
-    return jax.tree.map(lambda x: jnp.asarray(x[:n_poses]), sharding.gather(out))
+    return sharding.first_rows(out, n_poses)
 
 
 def summarize(improved: Episode, base: Episode) -> dict[str, Any]:

@@ -352,7 +352,7 @@ def evaluate(root: jax.Array, seed_keys: jax.Array, env: EnvParams, cp: Controll
     n = seed_keys.shape[0]
     rows = sharding.spread((np.asarray(jax.random.key_data(seed_keys)), np.asarray(thetas)))
     out = _evaluate(root, *rows, env, cp, actions, cfg, hold, n_poses, which)
-    return jax.tree.map(lambda x: jnp.asarray(x[:n]), sharding.gather(out))
+    return sharding.first_rows(out, n)
 
 
 @cpu_tuning.jit(static_argnames=("actions", "hold", "n_poses", "which"))

@@ -327,9 +327,7 @@ def action_gaps(env_params: EnvParams, controller_params: ControllerParams,
     fields = _action_gaps(env_params, controller_params, actions, jnp.float32(gamma), key, idx,
                           states_per_trajectory, jnp.int32(hold), jnp.float32(epsilon),
                           rollouts)
-    if jax.device_count() > 1:
-        fields = tuple(jnp.asarray(x[:n_trajectories]) for x in sharding.gather(fields))
-    return GapProbe(*fields, jnp.asarray(actions, jnp.float32))
+    return GapProbe(*sharding.first_rows(fields, n_trajectories), jnp.asarray(actions, jnp.float32))
 
 
 def abs_gap(probe: GapProbe) -> np.ndarray:
