@@ -5,7 +5,7 @@ on about one core: its threads split only large operations. JAX exposes one CPU 
 told otherwise, so the other cores of a CPU host stay idle. ``qran`` asks for one device per
 core (``jax_num_cpu_devices``) and the engine and the probes split their agents, poses or
 trajectories over the devices (``sharding.per_device``), each device running its own share.
-On this project's 2-core VM that made a headroom run 2.5x and a training chunk 1.7x faster,
+On this project's 2-core VM that made a headroom run about 2.3x and training 1.7x faster,
 with the same numbers (docs/benchmarks.md, "Two CPU devices").
 
 ``QRAN_CPU_DEVICES`` sets the count: ``auto`` (the default: the cores this process may use) or
