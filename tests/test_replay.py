@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from test_layout import import_graph
@@ -168,6 +169,31 @@ def test_the_one_agent_batch_has_the_runs_keys_for_that_seed(tiny_run):
     assert one.row == 0 and batch.row == 1 and one.group.needs_supervised == batch.group.needs_supervised
     for a, b in zip(jax.tree.leaves(one.setups), jax.tree.leaves(batch.setups), strict=True):
         np.testing.assert_array_equal(a[0], b[1])
+
+
+def test_the_replays_of_a_runs_controllers_share_one_program(tiny_run):
+    """The controller is traced (``names[index]``): replaying "linear" and "qran" of one run
+    compiles one program, and each replay equals the one-controller program's to the bit."""
+    source = replay.load_source(tiny_run)
+    choice = replay.choose(source, "qran", 0, 0)
+    plan = replay.training_plan(source.config, choice, "saved")
+    nets = replay.placeholder_nets(plan.cond, *replay.saved_nets(source, plan, choice))
+    row = jax.tree.map(lambda x: x[plan.row], plan.setups)
+
+    def arrays(names, which):
+        return jax.device_get(replay._replay_arrays(
+            row, *nets, jnp.int32(0), names, jnp.int32(names.index(which)), plan.cond.env.t_max))
+
+    both = ("linear", "qran")
+    compiled = replay._replay_arrays._jitted._cache_size
+    before = compiled()
+    shared = {w: arrays(both, w) for w in both}
+    assert compiled() == before + 1
+    for w in both:
+        jax.tree.map(np.testing.assert_array_equal, arrays((w,), w), shared[w])
+    assert not np.array_equal(shared["linear"][1]["v_rot"], shared["qran"][1]["v_rot"])
+    assert replay.replay_names(source.config, "qran") == ("qran",)
+    assert replay.replay_names(source.config, "linear") == ("linear",)  # not evaluated: alone
 
 
 @pytest.mark.parametrize("args, message", [

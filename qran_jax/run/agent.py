@@ -359,6 +359,14 @@ def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) 
     return prior_action_value(c, prior_net, obs, which)
 
 
+def chosen_action(setup: Setup, net, prior_net, obs: jax.Array, names: tuple[str, ...],
+                  index: jax.Array) -> jax.Array:
+    """``controller_action`` of ``names[index]`` with ``index`` traced: one compiled program
+    serves every controller of ``names`` (only the chosen branch runs)."""
+    return jax.lax.switch(index, [functools.partial(controller_action, which=n) for n in names],
+                          setup, net, prior_net, obs)
+
+
 class EvalCarry(NamedTuple):
     """One evaluation episode in progress (``held``, ``left``: the greedy controllers' action
     held under a decision period, and for how many more steps)."""
@@ -397,8 +405,7 @@ def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
     """
     obs, state, done, out, noise_key, held, left = carry
     task = task_of(setup.cond)
-    v = jax.lax.switch(index, [functools.partial(controller_action, which=n) for n in names],
-                       setup, net, prior_net, obs)
+    v = chosen_action(setup, net, prior_net, obs, names, index)
     period = setup.cond.q.decision_period
     if period > 1:
         holds = jnp.asarray([n in ("qran", FALLBACK) for n in names])[index]

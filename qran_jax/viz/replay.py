@@ -256,18 +256,21 @@ def _newest_beta(env: docking.EnvParams, state: docking.EnvState) -> jax.Array:
     return state.pending[-1][2] if env.latency_steps else state.obs[2]
 
 
-@cpu_tuning.jit(static_argnames=("which", "t_max"))
+@cpu_tuning.jit(static_argnames=("names", "t_max"))
 def _replay_arrays(setup: agent.Setup, net: Any, prior_net: Any, pose_id: jax.Array,
-                   which: str, t_max: int) -> tuple[dict, dict]:
+                   names: tuple[str, ...], index: jax.Array, t_max: int) -> tuple[dict, dict]:
     """``agent.evaluate``'s episode (record mode: a scan of ``t_max`` steps), keeping more.
 
     Args:
       setup: one agent's setup row with raw keys (``engine.make_setups``).
-      net, prior_net: the trained Q-network and supervised net (None where unused).
+      net, prior_net: the trained Q-network and supervised net (zeros where unused:
+        ``placeholder_nets``).
+      names, index: the controller replayed is ``names[index]`` (traced: the replays of a
+        run's controllers share one compiled program, ``replay_names``).
 
     Returns:
-      (frame 0's arrays, per-step arrays [t_max, ...]: the frame after the step, the action, Q,
-      the image inputs and the step's outcome).
+      (frame 0's arrays, per-step arrays [t_max, ...]: the frame after the step, the action, Q
+      (of the Q-network, whichever controller acts), the image inputs and the step's outcome).
     """
     setup = engine.with_keys(setup)
     c = setup.cond
@@ -280,9 +283,8 @@ def _replay_arrays(setup: agent.Setup, net: Any, prior_net: Any, pose_id: jax.Ar
 
     def body(carry, t):
         obs, state, done = carry
-        v = agent.controller_action(setup, net, prior_net, obs, which)
-        q = (qlearning.q_values(c.ran, net, c.q, agent.learner_state(c, obs))
-             if which == "qran" else jnp.zeros((0,), obs.dtype))
+        v = agent.chosen_action(setup, net, prior_net, obs, names, index)
+        q = qlearning.q_values(c.ran, net, c.q, agent.learner_state(c, obs))
         key = jax.random.fold_in(noise_key, t)
         obs2, state2, _, term, trunc, info = docking.step(key, state, v, env)
         live = ~done
@@ -381,11 +383,9 @@ def saved_nets(source: Source, plan: Training, choice: Choice) -> tuple[Any, Any
     check_saved(source, choice)
     if choice.controller == "linear":
         return None, None
-    c = plan.cond
-    like = jax.eval_shape(lambda key: (qlearning.init_net(c.ran, c.q, key, agent.state_dim(c)),
-                                       ran.init(c.supervised_ran)), jax.random.key(0))
     nets = tuple(results.saved_net(source.arrays, prefix, shapes, choice.condition, choice.seed)
-                 for prefix, shapes in zip(results.NET_PREFIXES, like, strict=True))
+                 for prefix, shapes in zip(results.NET_PREFIXES, net_shapes(plan.cond),
+                                           strict=True))
     if any(net is None for net in nets):
         raise RenderError(f"--batch saved: the networks in {source.run_dir / 'metrics.npz'} do "
                           "not fit its config.json; allowed: auto, seed, run")
@@ -422,6 +422,27 @@ def program_rows(plan: Training) -> agent.Setup:
     return plan.setups if plan.batch == "seed" else plan.program.setups(plan.group)
 
 
+def replay_names(config: cfg_mod.Config, controller: str) -> tuple[str, ...]:
+    """The controllers whose replays share a compiled program with ``controller``'s: the
+    config's evaluated ones where it is among them, else it alone."""
+    names = tuple(config.experiment.controllers)
+    return names if controller in names else (controller,)
+
+
+def net_shapes(cond: agent.Condition) -> tuple[Any, Any]:
+    """The shapes of a condition's (Q-network, supervised net), as ``jax.eval_shape`` gives."""
+    return jax.eval_shape(lambda key: (qlearning.init_net(cond.ran, cond.q, key,
+                                                          agent.state_dim(cond)),
+                                       ran.init(cond.supervised_ran)), jax.random.key(0))
+
+
+def placeholder_nets(cond: agent.Condition, net: Any, prior_net: Any) -> tuple[Any, Any]:
+    """The nets with zeros of their shapes for the unused ones (None), so that every
+    controller's replay has one signature."""
+    return tuple(jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), like) if n is None else n
+                 for n, like in zip((net, prior_net), net_shapes(cond), strict=True))
+
+
 def replay(source: Source, choice: Choice, batch: str = "seed",
            log: Callable[[str], None] = lambda _: None) -> Episode:
     """Replays the chosen evaluation episode (with the nets it needs: saved or trained).
@@ -439,8 +460,10 @@ def replay(source: Source, choice: Choice, batch: str = "seed",
         net, prior = (saved_nets(source, plan, choice) if batch == "saved" else
                       trained_nets(plan, choice.controller, log, again=source.run_dir is not None))
         row = jax.tree.map(lambda x: x[plan.row], plan.setups)
-        first, rows = jax.device_get(_replay_arrays(row, net, prior, jnp.int32(choice.pose),
-                                                    choice.controller, cond.env.t_max))
+        names = replay_names(source.config, choice.controller)
+        first, rows = jax.device_get(_replay_arrays(
+            row, *placeholder_nets(cond, net, prior), jnp.int32(choice.pose), names,
+            jnp.int32(names.index(choice.controller)), cond.env.t_max))
     live = np.asarray(rows["live"], bool)
     n = int(live.sum())
     frames = {k: np.concatenate([np.asarray(first[k])[None], np.asarray(rows[k])[:n]])
