@@ -138,6 +138,7 @@ def test_resumed_run_is_bit_identical_and_skips_finished_work(tmp_path, monkeypa
     assert len(calls) == n_total - done_0 - 2  # group 0 and two chunks of group 1 not redone
 
 
+@pytest.mark.slow  # ~25 s; the resume in fixed buffers stays in the suite
 def test_resume_in_growing_slots_is_bit_identical(tmp_path):
     """Buffers from 2 slots up to capacity 32, a crash mid-growth: the resumed run picks the
     slots the first run had (they follow the carry alone) and gives its every array."""

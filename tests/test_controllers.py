@@ -52,6 +52,7 @@ def test_to_discrete_batches_and_returns_int32():
     np.testing.assert_array_equal(idx, [[0, 4], [2, 2]])
 
 
+@pytest.mark.slow  # an engine run (~40 s); the mapping on random observations stays in the suite
 def test_the_behaviour_policy_evaluates_as_the_linear_prior_mapped_to_the_action_set():
     """``linear_discrete``: every command is the action of A nearest eq. (15) at the sensed
     angles the step started from (the trajectory rows hold the angles after each step)."""

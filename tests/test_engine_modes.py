@@ -126,14 +126,21 @@ def test_chunk_size_does_not_change_any_number():
     np.testing.assert_array_equal(a.trajectories["qran"][0], b.trajectories["qran"][0])
 
 
-def test_float64_runs_the_scan_under_x64_and_float32_refuses_to_pretend():
-    cfg = make(ran={"dtype": "float64"}, experiment={"controllers": ["qran"],
-                                                     "trajectory_seeds": 0})
-    program = engine.build(cfg)
+FLOAT64 = {"ran": {"dtype": "float64"},
+           "experiment": {"controllers": ["qran"], "trajectory_seeds": 0}}
+
+
+def test_float32_refuses_to_pretend_to_train_float64_buffers():
+    program = engine.build(make(**FLOAT64))
     assert program.needs_x64
     (group,) = program.groups
     with pytest.raises(C.ConfigError, match="64-bit mode"):
         program.train(group, program.setups(group))  # outside precision(): silently float32
+
+
+@pytest.mark.slow  # ~25 s of compiling; the float64 reference episode of test_engine stays
+def test_float64_runs_the_scan_under_x64():
+    cfg = make(**FLOAT64)
     _, _, _, agents = train(cfg)
     assert agents.net.centers.dtype == jnp.float64 and agents.net.weights.dtype == jnp.float64
     res = engine.run(cfg, progress=False)

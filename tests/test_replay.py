@@ -171,27 +171,32 @@ def test_the_one_agent_batch_has_the_runs_keys_for_that_seed(tiny_run):
         np.testing.assert_array_equal(a[0], b[1])
 
 
-def test_the_replays_of_a_runs_controllers_share_one_program(tiny_run):
+def test_the_replays_of_a_runs_controllers_share_one_program(tiny_run, episode):
     """The controller is traced (``names[index]``): replaying "linear" and "qran" of one run
-    compiles one program, and each replay equals the one-controller program's to the bit."""
+    compiles one program. Its "qran" replay is the one-controller program's (``episode``) to the
+    bit, and its "linear" one commands eq. (15) of the observation each step starts from."""
     source = replay.load_source(tiny_run)
     choice = replay.choose(source, "qran", 0, 0)
     plan = replay.training_plan(source.config, choice, "saved")
     nets = replay.placeholder_nets(plan.cond, *replay.saved_nets(source, plan, choice))
     row = jax.tree.map(lambda x: x[plan.row], plan.setups)
-
-    def arrays(names, which):
-        return jax.device_get(replay._replay_arrays(
-            row, *nets, jnp.int32(0), names, jnp.int32(names.index(which)), plan.cond.env.t_max))
-
     both = ("linear", "qran")
     compiled = replay._replay_arrays._jitted._cache_size
     before = compiled()
-    shared = {w: arrays(both, w) for w in both}
-    assert compiled() == before + 1
+    first, rows = {}, {}
     for w in both:
-        jax.tree.map(np.testing.assert_array_equal, arrays((w,), w), shared[w])
-    assert not np.array_equal(shared["linear"][1]["v_rot"], shared["qran"][1]["v_rot"])
+        first[w], rows[w] = jax.device_get(replay._replay_arrays(
+            row, *nets, jnp.int32(0), both, jnp.int32(both.index(w)), plan.cond.env.t_max))
+    assert compiled() == before + 1
+    n = episode.steps
+    np.testing.assert_array_equal(rows["qran"]["v_rot"][:n], episode.v_rot)
+    np.testing.assert_array_equal(rows["qran"]["pose"][:n], episode.pose[1:])
+    obs = np.concatenate([first["linear"]["obs"][None], rows["linear"]["obs"]]).astype(float)
+    live = np.asarray(rows["linear"]["live"], bool)
+    gains = source.config.controller
+    expected = gains.k_alpha * obs[:-1, 1] + gains.k_beta * obs[:-1, 2]
+    assert live.sum() > 10
+    np.testing.assert_allclose(rows["linear"]["v_rot"][live], expected[live], atol=1e-4)
     assert replay.replay_names(source.config, "qran") == ("qran",)
     assert replay.replay_names(source.config, "linear") == ("linear",)  # not evaluated: alone
 

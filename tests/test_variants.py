@@ -263,6 +263,7 @@ def test_double_q_updates_one_net_toward_the_others_value_of_its_greedy_action()
     assert int(qlearning.net_stats(q, net).neurons) == 2 * 2 * 9  # nets x actions x grid
 
 
+@pytest.mark.slow  # an engine run of three controllers (~35 s); the updates' unit tests stay in the suite
 def test_double_q_and_advantage_learning_run_through_the_engine():
     sets = ["experiment.train_episodes=2", "experiment.eval_poses=2", "experiment.seeds=2",
             "experiment.chunk_steps=300", "experiment.trajectory_seeds=0", "env.t_max=150",
