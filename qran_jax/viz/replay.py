@@ -439,6 +439,8 @@ def net_shapes(cond: agent.Condition) -> tuple[Any, Any]:
 def placeholder_nets(cond: agent.Condition, net: Any, prior_net: Any) -> tuple[Any, Any]:
     """The nets with zeros of their shapes for the unused ones (None), so that every
     controller's replay has one signature."""
+    if net is not None and prior_net is not None:
+        return net, prior_net
     return tuple(jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), like) if n is None else n
                  for n, like in zip((net, prior_net), net_shapes(cond), strict=True))
 
