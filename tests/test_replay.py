@@ -8,10 +8,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import QUICK
 from test_layout import import_graph
 
 from qran_jax import cli
 from qran_jax.learn import mlp_q, qlearning, ran
+from qran_jax.run import config as cfg_mod
 from qran_jax.run import engine, results
 from qran_jax.viz import replay
 
@@ -199,6 +201,30 @@ def test_the_replays_of_a_runs_controllers_share_one_program(tiny_run, episode):
     np.testing.assert_allclose(rows["linear"]["v_rot"][live], expected[live], atol=1e-4)
     assert replay.replay_names(source.config, "qran") == ("qran",)
     assert replay.replay_names(source.config, "linear") == ("linear",)  # not evaluated: alone
+
+
+def test_a_replay_holds_the_q_controllers_choice_over_the_decision_period():
+    """With ``qlearning.decision_period = 3`` the Q-based controllers hold each choice 3 steps
+    in the engine's evaluation, and so does the replay of that episode. ``qran_fallback`` with a
+    margin no Q reaches chooses the behaviour policy's action, which would change within the
+    blocks if it were chosen every step."""
+    sets = ["experiment.seeds=1", "experiment.train_episodes=1", "experiment.eval_poses=1",
+            "experiment.trajectory_seeds=1", "experiment.chunk_steps=200",
+            "experiment.controllers=['qran_fallback']", "env.sensing='ideal'", "env.t_max=100",
+            "ran.capacity=32", "qlearning.decision_period=3", "qlearning.fallback_margin=1e6"]
+    res = engine.run(cfg_mod.load(QUICK, sets), progress=False)
+    traj, mask = res.trajectories["qran_fallback"]
+    run_v = traj[0, 0][mask[0, 0], res.traj_fields.index("v_rot_deg_s")]
+    source = replay.load_source(QUICK, sets)
+    episode = replay.replay(source, replay.choose(source, "qran_fallback", 0, 0), batch="seed")
+    assert episode.steps == len(run_v)
+    np.testing.assert_array_equal(episode.v_rot, run_v)
+    t = np.arange(episode.steps)
+    np.testing.assert_array_equal(episode.v_rot, episode.v_rot[t - t % 3])  # held 3 steps
+    gains = source.config.controller
+    every_step = np.where(gains.k_alpha * episode.obs[:-1, 1] + gains.k_beta * episode.obs[:-1, 2]
+                          > 0, 8.0, -8.0)  # eq. (15) to the nearest of {-8, 8}, each step
+    assert np.sum(every_step != episode.v_rot) > 5
 
 
 @pytest.mark.parametrize("args, message", [

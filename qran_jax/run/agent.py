@@ -367,6 +367,20 @@ def chosen_action(setup: Setup, net, prior_net, obs: jax.Array, names: tuple[str
                           setup, net, prior_net, obs)
 
 
+def held_action(v: jax.Array, held: jax.Array, left: jax.Array, names: tuple[str, ...],
+                index: jax.Array, period: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Under a decision period K > 1 the Q-based controllers ("qran", "qran_fallback") of
+    ``names[index]`` hold each choice K steps, as the learner did: (the command ``v`` or the
+    held one, the command held, the steps it is held for yet). Others act every step."""
+    if period <= 1:
+        return v, held, left
+    holds = jnp.asarray([n in ("qran", FALLBACK) for n in names])[index]
+    keep_held = holds & (left > 0)
+    v = jnp.where(keep_held, held.astype(v.dtype), v)
+    left = jnp.where(holds, jnp.where(keep_held, left - 1, period - 1), 0)
+    return v, v.astype(held.dtype), left
+
+
 class EvalCarry(NamedTuple):
     """One evaluation episode in progress (``held``, ``left``: the greedy controllers' action
     held under a decision period, and for how many more steps)."""
@@ -406,13 +420,7 @@ def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
     obs, state, done, out, noise_key, held, left = carry
     task = task_of(setup.cond)
     v = chosen_action(setup, net, prior_net, obs, names, index)
-    period = setup.cond.q.decision_period
-    if period > 1:
-        holds = jnp.asarray([n in ("qran", FALLBACK) for n in names])[index]
-        keep_held = holds & (left > 0)
-        v = jnp.where(keep_held, held.astype(v.dtype), v)
-        held = v.astype(held.dtype)
-        left = jnp.where(holds, jnp.where(keep_held, left - 1, period - 1), 0)
+    v, held, left = held_action(v, held, left, names, index, setup.cond.q.decision_period)
     obs2, state2, _, term, trunc, info = task.step(jax.random.fold_in(noise_key, t), state, v,
                                                    setup.cond.env)
     row = task.trajectory_row(info, obs2, v)

@@ -282,8 +282,9 @@ def _replay_arrays(setup: agent.Setup, net: Any, prior_net: Any, pose_id: jax.Ar
                  prev_px=vision.image_center(env), prev_beta=jnp.zeros((), obs.dtype))
 
     def body(carry, t):
-        obs, state, done = carry
+        obs, state, done, held, left = carry
         v = agent.chosen_action(setup, net, prior_net, obs, names, index)
+        v, held, left = agent.held_action(v, held, left, names, index, c.q.decision_period)
         q = qlearning.q_values(c.ran, net, c.q, agent.learner_state(c, obs))
         key = jax.random.fold_in(noise_key, t)
         obs2, state2, _, term, trunc, info = docking.step(key, state, v, env)
@@ -292,9 +293,12 @@ def _replay_arrays(setup: agent.Setup, net: Any, prior_net: Any, pose_id: jax.Ar
                    prev_beta=_newest_beta(env, state), v_rot=v, q=q, goal=info["goal"],
                    failure=info["failure_reason"], truncated=trunc, live=live)
         keep = lambda new, old: jnp.where(live, new, old)  # noqa: E731
-        return (keep(obs2, obs), jax.tree.map(keep, state2, state), done | term | trunc), row
+        return (keep(obs2, obs), jax.tree.map(keep, state2, state), done | term | trunc, held,
+                left), row
 
-    _, rows = jax.lax.scan(body, (obs, state, jnp.zeros((), bool)), jnp.arange(t_max))
+    start = (obs, state, jnp.zeros((), bool), jnp.zeros((), jnp.result_type(float)),
+             jnp.zeros((), jnp.int32))
+    _, rows = jax.lax.scan(body, start, jnp.arange(t_max))
     return first, rows
 
 
