@@ -3,6 +3,7 @@
 import os
 from pathlib import Path
 
+import jax
 import pytest
 
 import qran_jax  # noqa: F401 (its XLA:CPU instruction-set cap must precede any JAX computation)
@@ -34,6 +35,11 @@ def _compile_cache_in_tmp(tmp_path_factory):
     path.mkdir(exist_ok=True)
     mp = pytest.MonkeyPatch()
     mp.setenv("QRAN_COMPILE_CACHE", str(path))
+    # Every program, however quick to compile: the small ones (one eager jnp op each, a few
+    # thousand in the suite, about 40 ms apiece) are then compiled once for both workers and
+    # the tests' subprocesses, not once in each.
+    mp.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     # One CPU device per test process (the xdist workers share the cores already), whichever
     # test first calls `qran` in it; tests that need several devices ask for them themselves.
     mp.setenv("QRAN_CPU_DEVICES", "1")

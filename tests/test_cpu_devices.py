@@ -79,7 +79,8 @@ PROBES = textwrap.dedent("""
     imp, base = headroom.headroom(env, cp, acts, 0.99, key, 3, period=2)
     probe = value_probe.action_gaps(env, cp, acts, 0.99, key, 3, 2)
     seeds = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(3))
-    out = ladder.evaluate(key, seeds, env, cp, acts, ladder.NO_FEATURES, jnp.zeros((3, 0)), 1,
+    out = ladder.evaluate(key, seeds, env, cp, acts, ladder.NO_FEATURES,
+                          jnp.zeros((3, ladder.feat.n_features(ladder.NO_FEATURES))), 1,
                           2, "behaviour")
     arrays = {"imp_steps": imp.steps, "imp_ret": imp.ret, "imp_gaps": imp.gaps,
               "base_steps": base.steps, "q": probe.q, "obs": probe.obs, "length": probe.length,

@@ -72,9 +72,15 @@ def test_the_prior_written_as_poly1_weights_evaluates_as_the_behaviour_policy():
     seeds = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.arange(2))
     cfg = feat.FeatureConfig(kind="poly", degree=1)
     th = jnp.asarray(np.stack([_prior_theta()] * 2))
+    compiled = ladder._evaluate._jitted._cache_size
+    before = compiled()
     learned = ladder.evaluate(root, seeds, ENV, CP, ACTIONS, cfg, th, 1, 4, "learned")
     base = ladder.evaluate(root, seeds, ENV, CP, ACTIONS, cfg, th, 1, 4, "behaviour")
+    linear = ladder.evaluate(root, seeds, ENV, CP, ACTIONS, cfg, th, 3, 4, "linear")
+    assert compiled() == before + 1  # the controller and H are data
     assert np.asarray(base.goal).any()
+    # the discretized prior and eq. (15) itself are different controllers
+    assert not np.array_equal(np.asarray(linear.steps), np.asarray(base.steps))
     np.testing.assert_array_equal(np.asarray(learned.goal), np.asarray(base.goal))
     np.testing.assert_array_equal(np.asarray(learned.steps), np.asarray(base.steps))
     angles = ladder.line_angle_deg(np.stack([_prior_theta(), -_prior_theta()]), CP, ENV)

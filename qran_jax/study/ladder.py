@@ -56,6 +56,7 @@ SPEC_KEYS = ("about", "config", "ridge", "lr", "lspi_iterations", "eval_poses", 
 COLLECT, EVAL_NOISE, EXPLORE = 11, 12, 13
 REACH = 0.95  # a seed "reaches the behaviour policy" at this share of its poses' successes
 NO_FEATURES = feat.FeatureConfig()  # the reference controllers' (unused) feature map
+CONTROLLERS = ("learned", "behaviour", "linear")  # what ``evaluate`` can run
 
 LADDER_ID = "ladder"  # the name `qran reproduce --only` takes
 SEEDS = 16  # seeds when `qran reproduce` is given none
@@ -348,29 +349,35 @@ def evaluate(root: jax.Array, seed_keys: jax.Array, env: EnvParams, cp: Controll
     """[S, P] outcomes of ``which`` ("learned": greedy on thetas [S, D], holding H steps;
     "behaviour": the prior discretized; "linear": eq. (15)) from the shared poses of ``root``,
     with seed s's noise keys (the same for every controller: paired). Each device runs its
-    share of the seeds (``sharding.per_device``)."""
+    share of the seeds (``sharding.per_device``). The controller and H are data: the three
+    controllers of one feature map share one compiled program."""
     n = seed_keys.shape[0]
+    if np.shape(thetas) != (n, feat.n_features(cfg)):
+        raise ValueError(f"ladder.evaluate: thetas of shape {np.shape(thetas)}; the feature map "
+                         f"needs ({n}, {feat.n_features(cfg)})")
     rows = sharding.spread((np.asarray(jax.random.key_data(seed_keys)), np.asarray(thetas)))
-    out = _evaluate(root, *rows, env, cp, actions, cfg, hold, n_poses, which)
+    hold = hold if which == "learned" else 1
+    out = _evaluate(root, *rows, env, cp, actions, cfg, jnp.int32(hold), n_poses,
+                    jnp.int32(CONTROLLERS.index(which)))
     return sharding.first_rows(out, n)
 
 
-@cpu_tuning.jit(static_argnames=("actions", "hold", "n_poses", "which"))
+@cpu_tuning.jit(static_argnames=("actions", "n_poses"))
 def _evaluate(root: jax.Array, seed_data: jax.Array, thetas: jax.Array, env: EnvParams,
               cp: ControllerParams, actions: tuple[float, ...], cfg: feat.FeatureConfig,
-              hold: int, n_poses: int, which: str) -> Outcome:
-    """``evaluate`` of the seeds' raw key data ``seed_data`` [S, 2] and ``thetas``."""
+              hold: jax.Array, n_poses: int, which: jax.Array) -> Outcome:
+    """``evaluate`` of the seeds' raw key data ``seed_data`` [S, 2] and ``thetas``; ``which``
+    indexes ``CONTROLLERS``."""
     acts = jnp.asarray(actions, jnp.float32)
 
     def one(seed_key, theta, i):
         pose_key = jax.random.fold_in(jax.random.fold_in(root, POSES), i)
         noise = jax.random.fold_in(jax.random.fold_in(seed_key, EVAL_NOISE), i)
-        if which == "learned":
-            act = lambda o: acts[batch.greedy(cfg, theta, docking.learner_state(o, env))]  # noqa
-            return _episode(pose_key, noise, env, act, hold)
-        if which == "behaviour":
-            return _episode(pose_key, noise, env, lambda o: acts[prior_action(o, cp, actions)], 1)
-        return _episode(pose_key, noise, env, lambda o: controllers.linear(o, cp), 1)
+        act = lambda o: jax.lax.switch(which, (  # noqa: E731
+            lambda: acts[batch.greedy(cfg, theta, docking.learner_state(o, env))],
+            lambda: acts[prior_action(o, cp, actions)],
+            lambda: controllers.linear(o, cp)))
+        return _episode(pose_key, noise, env, act, hold)
 
     def local(seed_data, thetas):
         keys = jax.random.wrap_key_data(seed_data)
@@ -457,7 +464,11 @@ def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None,
     seed_keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.arange(seeds))
     acts = tuple(float(a) for a in cfg.qlearning.actions)
 
-    def outcome(which, fcfg=NO_FEATURES, thetas=None, hold=1):
+    # The references take the first cell's feature map (unused by them): one program for all
+    # three controllers of that map.
+    first = spec.cells[0].feature_config() if spec.cells else NO_FEATURES
+
+    def outcome(which, fcfg=first, thetas=None, hold=1):
         thetas = jnp.zeros((seeds, feat.n_features(fcfg))) if thetas is None else thetas
         return evaluate(root, seed_keys, cfg.env, cfg.controller, acts, fcfg, thetas, hold,
                         spec.eval_poses, which)
