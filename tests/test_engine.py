@@ -120,14 +120,27 @@ def _train_arrays(res: engine.Results) -> dict[str, np.ndarray]:
 
 def test_same_seed_same_numbers_and_independent_of_batch():
     small = engine.run(small_config(seeds=2), progress=False)
-    again = engine.run(small_config(seeds=2), progress=False)
+    compiled = engine.eval_batch._jitted._cache_size()
+    # another subset of the controllers: the same evaluation program (agent.program_names)
+    again = engine.run(small_config("experiment.controllers=['qran']", seeds=2), progress=False)
+    assert engine.eval_batch._jitted._cache_size() == compiled
     big = engine.run(small_config(seeds=5), progress=False)
     for k, v in _train_arrays(small).items():
         np.testing.assert_array_equal(v, _train_arrays(again)[k], err_msg=k)
         np.testing.assert_array_equal(v, _train_arrays(big)[k][:, :2], err_msg=k)
+    assert list(again.eval) == ["qran"]
+    np.testing.assert_array_equal(small.eval["qran"].steps, again.eval["qran"].steps)
     for name, o in small.eval.items():
         np.testing.assert_array_equal(np.asarray(o.steps), np.asarray(big.eval[name].steps)[:, :2])
     assert small.train.steps.shape == (1, 2, 2)
+
+
+def test_program_names_add_what_every_run_of_the_prior_has():
+    assert agent.program_names(["linear_discrete", "qran"], "linear") == \
+        agent.program_names(["qran", "linear"], "linear") == ("linear", "linear_discrete", "qran")
+    assert agent.program_names(["qran"], "none") == ("qran",)
+    assert agent.program_names(["qran_fallback"], "ran") == (
+        "qran", "qran_fallback", "ran", "ran_discrete")
 
 
 def test_sweep_grid_equals_separate_runs():

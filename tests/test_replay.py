@@ -199,8 +199,10 @@ def test_the_replays_of_a_runs_controllers_share_one_program(tiny_run, episode):
     expected = gains.k_alpha * obs[:-1, 1] + gains.k_beta * obs[:-1, 2]
     assert live.sum() > 10
     np.testing.assert_allclose(rows["linear"]["v_rot"][live], expected[live], atol=1e-4)
-    assert replay.replay_names(source.config, "qran") == ("qran",)
-    assert replay.replay_names(source.config, "linear") == ("linear",)  # not evaluated: alone
+    # the evaluation's program's names: the run's controllers, "qran", the prior's two
+    assert replay.replay_names(source.config, "qran") == ("linear", "linear_discrete", "qran")
+    assert replay.replay_names(source.config, "linear") == replay.replay_names(source.config,
+                                                                                "qran")
 
 
 def test_a_replay_holds_the_q_controllers_choice_over_the_decision_period():

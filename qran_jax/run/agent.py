@@ -15,6 +15,7 @@ the device count (its floats do, up to rounding: README, "Reproducibility").
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -357,6 +358,15 @@ def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) 
         task = task_of(c)
         return task.action(c.q.actions, task.nearest(v, jnp.asarray(c.q.actions)))
     return prior_action_value(c, prior_net, obs, which)
+
+
+def program_names(controllers: Sequence[str], prior: str) -> tuple[str, ...]:
+    """The controllers an evaluation program switches over (``chosen_action``'s ``names``):
+    ``controllers`` and those every run of ``prior`` has ("qran", the prior and its
+    "<prior>_discrete"), sorted, so that runs evaluating different subsets of them (a claim
+    and a sweep of its config) share one compiled program."""
+    own = (prior, prior + DISCRETE) if prior != "none" else ()
+    return tuple(sorted({*controllers, "qran", *own}))
 
 
 def chosen_action(setup: Setup, net, prior_net, obs: jax.Array, names: tuple[str, ...],

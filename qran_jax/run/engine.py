@@ -42,6 +42,7 @@ from qran_jax.run.agent import (
     eval_step,
     init_agent,
     needs_supervised,
+    program_names,
     reset_done,
     return_bounds,
     task_of,
@@ -515,11 +516,12 @@ class Program:
         """
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
         rows = jnp.asarray(self._trajectory_row_ids(group))
-        names = tuple(exp.controllers)
+        names = program_names(exp.controllers, group.conditions[0].q.prior)
         outcomes, trajectories = {}, {}
-        for index, which in enumerate(names):
+        for which in exp.controllers:
             out, (traj, mask) = eval_batch(setups, agents.net, agents.prior_net,
-                                           jnp.int32(index), rows, exp.eval_poses, names)
+                                           jnp.int32(names.index(which)), rows, exp.eval_poses,
+                                           names)
             outcomes[which] = jax.tree.map(lambda x: x[:n_real], sharding.gather(out))
             if len(rows):
                 slots = trajectory_slots(rows, jax.tree.leaves(setups)[0].shape[0])

@@ -427,10 +427,11 @@ def program_rows(plan: Training) -> agent.Setup:
 
 
 def replay_names(config: cfg_mod.Config, controller: str) -> tuple[str, ...]:
-    """The controllers whose replays share a compiled program with ``controller``'s: the
-    config's evaluated ones where it is among them, else it alone."""
-    names = tuple(config.experiment.controllers)
-    return names if controller in names else (controller,)
+    """The controllers whose replays share a compiled program with ``controller``'s, those of
+    the evaluation's program (``agent.program_names``) with ``controller`` among them: the
+    replays of a claim and of a sweep of its config are one program."""
+    return agent.program_names((*config.experiment.controllers, controller),
+                               config.qlearning.prior)
 
 
 def net_shapes(cond: agent.Condition) -> tuple[Any, Any]:
