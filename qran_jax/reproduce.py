@@ -41,9 +41,8 @@ import json
 import os
 import re
 import sys
-import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -677,49 +676,19 @@ def headroom_docs(runs_dir: Path, label: str | None = None) -> list[dict[str, An
     return sorted(docs, key=lambda d: (d.get("label", ""), d.get("decision_period", 0)))
 
 
-def claim_runs(runs_dir: Path, dyn: str, both: bool) -> dict[str, results_mod.RunData | None]:
-    """Every claim's run of dynamics ``dyn`` under ``runs_dir`` (None: not there)."""
-    runs: dict[str, results_mod.RunData | None] = {}
-    for claim in claims_mod.CLAIM_IDS:
-        path = runs_dir / run_name(claim, dyn, both)
-        runs[claim] = results_mod.load_run(path) if (path / "metrics.npz").is_file() else None
-    return runs
-
-
-Drawing = tuple[list[str], list[claims_mod.Strip], str]  # figures, episode strips, strip note
-
-
-def draw_claim(claim: str, run: results_mod.RunData, runs: dict[str, results_mod.RunData | None],
-               fig_dir: Path) -> Drawing:
-    """A claim run's figures and episode strips (they read the claims' runs alone)."""
-    return (make_figures(claim, run, runs, fig_dir), *make_strips(run, fig_dir))
-
-
-def draw_claims(out: Path, dynamics: str) -> dict[tuple[str, str], Drawing]:
-    """``draw_claim`` of every claim run under ``out/runs``, keyed by (dynamics, claim)."""
-    both = dynamics == "both"
-    drawn = {}
-    for dyn in dynamics_list(dynamics):
-        runs = claim_runs(out / "runs", dyn, both)
-        for claim, run in runs.items():
-            if run is not None:
-                drawn[(dyn, claim)] = draw_claim(claim, run, runs, out / "figures")
-    return drawn
-
-
 def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance: dict[str, Any],
-                 command: str, drawn: dict[tuple[str, str], Drawing] | None = None
-                 ) -> tuple[Path, int]:
+                 command: str) -> tuple[Path, int]:
     """Analyses every claim from the run directories under ``out/runs`` and writes REPORT.md,
-    report.json and the figures (a claim's taken from ``drawn`` where ``draw_claims`` drew
-    them already); then every study run found there and "What it takes".
+    report.json and the figures; then every study run found there and "What it takes".
     Returns (REPORT.md's path, the number of figures)."""
     runs_dir, fig_dir = out / "runs", out / "figures"
     both = dynamics == "both"
-    drawn = drawn or {}
     results, metas, n_fig = [], [], 0
     for dyn in dynamics_list(dynamics):
-        runs = claim_runs(runs_dir, dyn, both)
+        runs: dict[str, results_mod.RunData | None] = {}
+        for claim in claims_mod.CLAIM_IDS:
+            path = runs_dir / run_name(claim, dyn, both)
+            runs[claim] = results_mod.load_run(path) if (path / "metrics.npz").is_file() else None
         for claim in claims_mod.CLAIM_IDS:
             res = claim_analyses.analyze(claim, runs, dyn)
             if res.run and claim in learner_claims():
@@ -731,8 +700,8 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
                     res.measured["learner"] = docs[0]
             run = runs[claim]
             if run is not None:
-                res.figures, res.strips, res.strip_note = (
-                    drawn.get((dyn, claim)) or draw_claim(claim, run, runs, fig_dir))
+                res.figures = make_figures(claim, run, runs, fig_dir)
+                res.strips, res.strip_note = make_strips(run, fig_dir)
                 n_fig += len(res.figures) + sum(1 for s in res.strips if s.path)
                 metas.append(_run_meta(run, claim, dyn))
             results.append(res)
@@ -860,7 +829,6 @@ def main(args: argparse.Namespace) -> int:
     profile_label = args.profile or "as in configs/paper (paper)"
     diverged: list[tuple[Experiment, str]] = []
     parts: dict[str, dict[str, float]] = {}
-    drawing = None
     if not args.report_only:
         print(f"qran reproduce: {len(experiments)} experiment{'s' if len(experiments) != 1 else ''} "
               f"({', '.join(e.name for e in experiments)}) on {jax.devices()[0].device_kind}, "
@@ -868,10 +836,6 @@ def main(args: argparse.Namespace) -> int:
         with part_clock("claims", parts):
             diverged = run_all(experiments, out / "runs", profile_label, args.verbose,
                                keep=args.keep)
-        # The drawing is Python on one core, the probes XLA on all of them: side by side the
-        # drawing fills a core the report would otherwise leave idle.
-        drawing = (Beside("claims' figures", lambda: draw_claims(out, args.dynamics), parts)
-                   if jax.process_index() == 0 else None)
         if args.headroom_poses > 0:
             with part_clock("headroom", parts):
                 run_headroom(headroom_targets(experiments, config_dir), out / "runs",
@@ -888,7 +852,6 @@ def main(args: argparse.Namespace) -> int:
                 ladder_mod.run(*ladder, out / "runs", args.seeds or ladder_mod.SEEDS)
     if jax.process_index() != 0:
         return 0
-    drawn = drawing.result() if drawing is not None else None
     provenance = {
         "git": provenance_mod.git_info(Path(__file__).resolve().parents[1]),
         "versions": provenance_mod.package_versions(), "device": provenance_mod.device_info(),
@@ -900,7 +863,7 @@ def main(args: argparse.Namespace) -> int:
     t_report = time.perf_counter()
     path, n_fig = write_report(out, [*claims, *studies, *controls,
                                      *([ladder_mod.LADDER_ID] if ladder else [])],
-                               args.dynamics, provenance, command_line(args), drawn)
+                               args.dynamics, provenance, command_line(args))
     now = time.perf_counter()
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
           f"({_fmt_s(now - start)}; the report {_fmt_s(now - t_report)})")
@@ -918,33 +881,6 @@ def part_clock(name: str, parts: dict[str, dict[str, float]]):
     parts[name] = {"wall_s": round(wall, 1), "compile_s": round(clock.seconds, 1)}
     print(f"[{name}] done in {_fmt_s(wall)} ({_fmt_s(clock.seconds)} of it compiling)",
           file=sys.stderr, flush=True)
-
-
-class Beside(threading.Thread):
-    """A part of the reproduction run in a thread beside the main one, timed by ``part_clock``
-    (its compiles only: the clock counts its own thread's); ``result`` waits for it and
-    re-raises what it raised."""
-
-    def __init__(self, name: str, fn: Callable[[], Any], parts: dict[str, dict[str, float]]
-                 ) -> None:
-        super().__init__(name=f"qran {name}", daemon=True)
-        self._part, self._fn, self._parts = name, fn, parts
-        self._value: Any = None
-        self._error: BaseException | None = None
-        self.start()
-
-    def run(self) -> None:
-        try:
-            with part_clock(self._part, self._parts):
-                self._value = self._fn()
-        except BaseException as err:  # noqa: BLE001 (re-raised in the main thread by result)
-            self._error = err
-
-    def result(self) -> Any:
-        self.join()
-        if self._error is not None:
-            raise self._error
-        return self._value
 
 
 def _divergence_status(diverged: Sequence[tuple[Experiment, str]], out: Path,

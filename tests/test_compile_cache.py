@@ -42,18 +42,3 @@ def test_compile_clock_counts_the_compiles_inside_it_only():
     seen = (clock.programs, clock.seconds)
     jax.jit(lambda x: x * 5.0).lower(np.ones(3, np.float32)).compile()
     assert (clock.programs, clock.seconds) == seen
-
-
-def test_compile_clock_counts_its_own_threads_compiles():
-    import threading
-
-    import numpy as np
-
-    other = threading.Thread(target=lambda: jax.jit(lambda x: x + 4.0).lower(
-        np.ones(9, np.float32)).compile())
-    with compile_cache.CompileClock() as clock:
-        other.start()
-        other.join()
-        assert clock.programs == 0
-        jax.jit(lambda x: x * 7.0).lower(np.ones(11, np.float32)).compile()
-    assert clock.programs == 1

@@ -323,13 +323,3 @@ def test_keep_leaves_a_claim_of_the_same_config_and_reruns_a_changed_one(tiny, t
     assert "kept" not in capsys.readouterr().err  # another config: run again
     with np.load(run / "metrics.npz") as npz:
         assert npz["eval_qran_success"].shape[-1] == 3
-
-
-def test_a_part_beside_the_main_thread_returns_its_value_or_raises_its_error(capsys):
-    parts: dict = {}
-    assert reproduce.Beside("drawing", lambda: 5, parts).result() == 5
-    assert set(parts) == {"drawing"} and "[drawing] done in" in capsys.readouterr().err
-    failing = reproduce.Beside("failing", lambda: 1 / 0, parts)
-    with pytest.raises(ZeroDivisionError):
-        failing.result()
-    assert "failing" not in parts
