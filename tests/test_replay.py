@@ -200,9 +200,9 @@ def test_the_replays_of_a_runs_controllers_share_one_program(tiny_run, episode):
     assert live.sum() > 10
     np.testing.assert_allclose(rows["linear"]["v_rot"][live], expected[live], atol=1e-4)
     # the evaluation's program's names: the run's controllers, "qran", the prior's two
-    assert replay.replay_names(source.config, "qran") == ("linear", "linear_discrete", "qran")
-    assert replay.replay_names(source.config, "linear") == replay.replay_names(source.config,
-                                                                                "qran")
+    names = lambda c: replay.replay_names(source.config, plan.cond, c)  # noqa: E731
+    assert names("qran") == ("linear", "linear_discrete", "qran")
+    assert names("linear") == names("qran")
 
 
 def test_a_replay_holds_the_q_controllers_choice_over_the_decision_period():

@@ -426,12 +426,13 @@ def program_rows(plan: Training) -> agent.Setup:
     return plan.setups if plan.batch == "seed" else plan.program.setups(plan.group)
 
 
-def replay_names(config: cfg_mod.Config, controller: str) -> tuple[str, ...]:
+def replay_names(config: cfg_mod.Config, cond: agent.Condition, controller: str
+                 ) -> tuple[str, ...]:
     """The controllers whose replays share a compiled program with ``controller``'s, those of
-    the evaluation's program (``agent.program_names``) with ``controller`` among them: the
-    replays of a claim and of a sweep of its config are one program."""
-    return agent.program_names((*config.experiment.controllers, controller),
-                               config.qlearning.prior)
+    the evaluation's program (``agent.program_names`` of the condition's prior, as the engine
+    takes it) with ``controller`` among them: the replays of a claim and of a sweep of its
+    config are one program."""
+    return agent.program_names((*config.experiment.controllers, controller), cond.q.prior)
 
 
 def net_shapes(cond: agent.Condition) -> tuple[Any, Any]:
@@ -467,7 +468,7 @@ def replay(source: Source, choice: Choice, batch: str = "seed",
         net, prior = (saved_nets(source, plan, choice) if batch == "saved" else
                       trained_nets(plan, choice.controller, log, again=source.run_dir is not None))
         row = jax.tree.map(lambda x: x[plan.row], plan.setups)
-        names = replay_names(source.config, choice.controller)
+        names = replay_names(source.config, cond, choice.controller)
         first, rows = jax.device_get(_replay_arrays(
             row, *placeholder_nets(cond, net, prior), jnp.int32(choice.pose), names,
             jnp.int32(names.index(choice.controller)), cond.env.t_max))
