@@ -44,7 +44,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from qran_jax.run import compile_cache
 from qran_jax.run import results as results_mod
@@ -394,7 +394,45 @@ def plan_parts(study: str, path: Path, overrides: list[str], dyn: str,
     return out
 
 
-def run_experiment(exp: Experiment, verbose: bool = False):
+class Finished(NamedTuple):
+    """A compile group an earlier experiment of the process trained and evaluated."""
+
+    result: Any  # engine.GroupResult
+    trajectory_seeds: int  # kept per condition
+    controllers: tuple[str, ...]  # evaluated
+    timing: dict[str, Any]  # its entry of the run's "groups"
+    run: str  # the experiment's name
+
+
+# What ``engine.Program.reuse`` cuts to the asking experiment: not part of a condition's key.
+CUT_FIELDS = ("name", "controllers", "trajectory_seeds")
+
+
+def condition_keys(config: Any) -> list[str]:
+    """Per condition of ``config``, the hash of everything that decides its training and
+    evaluation: its resolved config less ``CUT_FIELDS`` of the experiment section."""
+    from qran_jax.run import config as cfg_mod
+
+    keys = []
+    for _, cfg in cfg_mod.conditions(config):
+        d = cfg.to_dict()
+        d["experiment"] = {k: v for k, v in d["experiment"].items() if k not in CUT_FIELDS}
+        keys.append(provenance_mod.config_hash(d))
+    return keys
+
+
+def finished_group(finished: dict[tuple[str, ...], Finished], key: tuple[str, ...],
+                   exp: Any) -> Finished | None:
+    """The finished group of the conditions ``key`` if it evaluated every controller of the
+    experiment config ``exp`` and kept at least its trajectory seeds, else None."""
+    done = finished.get(key)
+    if done is None or not set(exp.controllers) <= set(done.controllers):
+        return None
+    return done if min(exp.trajectory_seeds, exp.seeds) <= done.trajectory_seeds else None
+
+
+def run_experiment(exp: Experiment, verbose: bool = False,
+                   finished: dict[tuple[str, ...], Finished] | None = None):
     """``_run_experiment`` inside the program's precision (``Program.run`` does the same)."""
     import contextlib
 
@@ -402,11 +440,16 @@ def run_experiment(exp: Experiment, verbose: bool = False):
 
     program = engine.build(exp.config)
     with getattr(program, "precision", contextlib.nullcontext)():
-        return _run_experiment(program, exp, verbose)
+        return _run_experiment(program, exp, verbose, finished)
 
 
-def _run_experiment(program, exp: Experiment, verbose: bool = False):
+def _run_experiment(program, exp: Experiment, verbose: bool = False,
+                    finished: dict[tuple[str, ...], Finished] | None = None):
     """Runs one experiment group by group, timing each group's training phase.
+
+    A group whose conditions an earlier experiment of the process ran (``finished``, which
+    gets this experiment's groups) is cut from that run (``engine.Program.reuse``): the same
+    training and evaluation, to the bit. Its timing entry is that run's, with ``reused_from``.
 
     Returns:
       (engine.Results, timing): ``timing`` has ``wall_s``, ``compile_s`` (compiling programs or
@@ -419,6 +462,8 @@ def _run_experiment(program, exp: Experiment, verbose: bool = False):
     from qran_jax.run import compile_cache, engine
 
     ex = program.experiment
+    finished = {} if finished is None else finished
+    keys = condition_keys(exp.config)
     bar = engine.Progress(exp.name, program.n_agents * ex.train_episodes) if verbose else None
     start = time.perf_counter()
     per_cond: dict[int, tuple] = {}
@@ -426,31 +471,48 @@ def _run_experiment(program, exp: Experiment, verbose: bool = False):
     done_before = steps_before = 0
     with compile_cache.CompileClock() as clock:
         for group in program.groups:
-            marks: list[tuple[float, int, float]] = []
-
-            def progress(eps, steps, _d=done_before, _s=steps_before, _m=marks):
-                _m.append((time.perf_counter(), steps, clock.seconds))
-                if bar is not None:
-                    bar.update(_d + eps, _s + steps)
-
-            t0 = time.perf_counter()
-            res = program.run_group(group, progress)
-            chunk_s = [(b[0] - a[0]) - (b[2] - a[2]) for a, b in zip(marks, marks[1:], strict=False)]
-            steady_steps = marks[-1][1] - marks[0][1] if len(marks) > 1 else 0
-            groups.append({
-                "conditions": list(group.indices),
-                "train_s": (marks[-1][0] - t0) if marks else 0.0,
-                "agent_steps": int(marks[-1][1]) if marks else 0,
-                "chunk_s": chunk_s,
-                "steady_s_per_step": (sum(chunk_s) / steady_steps) if steady_steps else float("nan"),
-                "group_s": time.perf_counter() - t0,
-            })
+            key = tuple(keys[i] for i in group.indices)
+            done = finished_group(finished, key, ex)
+            if done is not None:
+                res = program.reuse(group, done.result, done.trajectory_seeds)
+                groups.append({**done.timing, "conditions": list(group.indices),
+                               "reused_from": done.run})
+            else:
+                res = _run_group(program, group, clock, bar, done_before, steps_before, groups)
+                finished[key] = Finished(res, min(ex.trajectory_seeds, ex.seeds),
+                                         tuple(ex.controllers), groups[-1], exp.name)
             done_before += len(group.indices) * ex.seeds * ex.train_episodes
             steps_before += int(res.log.steps.sum())
             per_cond.update(engine.split_group(res, group, ex))  # the assembly Program.run uses
     results = engine.assemble(per_cond, program.labels, ex.controllers, program.traj_fields)
     return results, {"wall_s": time.perf_counter() - start, "groups": groups,
                      "compile_s": clock.seconds, "programs_compiled": clock.programs}
+
+
+def _run_group(program: Any, group: Any, clock: Any, bar: Any, done_before: int,
+               steps_before: int, groups: list[dict[str, Any]]) -> Any:
+    """Trains, evaluates and probes one group (``Program.run_group``); appends its timing
+    entry to ``groups`` and returns its ``engine.GroupResult``."""
+    marks: list[tuple[float, int, float]] = []
+
+    def progress(eps, steps):
+        marks.append((time.perf_counter(), steps, clock.seconds))
+        if bar is not None:
+            bar.update(done_before + eps, steps_before + steps)
+
+    t0 = time.perf_counter()
+    res = program.run_group(group, progress)
+    chunk_s = [(b[0] - a[0]) - (b[2] - a[2]) for a, b in zip(marks, marks[1:], strict=False)]
+    steady_steps = marks[-1][1] - marks[0][1] if len(marks) > 1 else 0
+    groups.append({
+        "conditions": list(group.indices),
+        "train_s": (marks[-1][0] - t0) if marks else 0.0,
+        "agent_steps": int(marks[-1][1]) if marks else 0,
+        "chunk_s": chunk_s,
+        "steady_s_per_step": (sum(chunk_s) / steady_steps) if steady_steps else float("nan"),
+        "group_s": time.perf_counter() - t0,
+    })
+    return res
 
 
 def _fmt_s(s: float) -> str:
@@ -491,6 +553,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
     done = kept = 0.0
     start = time.perf_counter()
     diverged = []
+    finished: dict[tuple[str, ...], Finished] = {}  # groups the experiments share
     for i, exp in enumerate(experiments, 1):
         if keep and kept_run(exp, runs_dir):
             print(f"[{i}/{len(experiments)}] {exp.name} ({exp.dynamics}): kept, "
@@ -498,7 +561,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
             done += exp.cost
             kept += exp.cost
             continue
-        res, timing = run_experiment(exp, verbose)
+        res, timing = run_experiment(exp, verbose, finished)
         if exp.study is None and exp.claim == "basis":  # what Section III claims: the basis alone
             timing["basis_cost"] = basis_cost.measure(exp.config.ran, exp.config.experiment.seeds)
         if jax.default_backend() == "cpu" and i % CLEAR_EVERY == 0:
@@ -530,12 +593,14 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
         elapsed = time.perf_counter() - start
         ran = done - kept
         eta = elapsed * (total - done) / ran if ran else float("nan")
-        train_s = sum(g["train_s"] for g in timing["groups"])
+        train_s = sum(g["train_s"] for g in timing["groups"] if "reused_from" not in g)
+        reused = sorted({g["reused_from"] for g in timing["groups"] if "reused_from" in g})
         n_cond = len(summary)
         print(f"[{i}/{len(experiments)}] {exp.name} ({exp.dynamics}): "
               f"{exp.config.experiment.seeds} seeds x {n_cond} condition"
               f"{'s' if n_cond > 1 else ''} in {_fmt_s(timing['wall_s'])} (training "
-              f"{_fmt_s(train_s)}; compiling {_fmt_s(timing['compile_s'])}) | elapsed "
+              f"{_fmt_s(train_s)}; compiling {_fmt_s(timing['compile_s'])}"
+              f"{'; conditions taken from ' + ', '.join(reused) if reused else ''}) | elapsed "
               f"{_fmt_s(elapsed)} | ETA {_fmt_s(eta)}",
               file=stream, flush=True)
     return diverged

@@ -135,6 +135,28 @@ def test_same_seed_same_numbers_and_independent_of_batch():
     assert small.train.steps.shape == (1, 2, 2)
 
 
+def test_reuse_cuts_a_finished_group_to_a_fresh_runs_numbers():
+    """A group cut from a run that evaluated more controllers and kept more trajectory seeds
+    equals the same group run afresh, to the bit; the agreement, whose states are "linear"'s
+    where it is evaluated, is probed again on "qran"'s."""
+    def first_group(*sets):
+        program = engine.build(small_config(*sets, seeds=2))
+        return program, program.groups[0]
+
+    wide, group = first_group("experiment.trajectory_seeds=2")  # linear and qran
+    done = wide.run_group(group)
+    narrow, group = first_group("experiment.controllers=['qran']")  # one trajectory seed
+    fresh, cut = narrow.run_group(group), narrow.reuse(group, done, 2)
+    assert list(cut.outcomes) == list(cut.trajectories) == ["qran"]
+    for name, (a, b) in {"log": (fresh.log, cut.log), "outcomes": (fresh.outcomes, cut.outcomes),
+                         "trajectories": (fresh.trajectories, cut.trajectories),
+                         "probe": (fresh.probe, cut.probe), "nets": (fresh.nets, cut.nets)}.items():
+        assert jax.tree.structure(a) == jax.tree.structure(b), name
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
+    assert cut.probe["agreement"].shape == (1,) and done.probe["agreement"].shape == (2,)
+
+
 def test_program_names_add_what_every_run_of_the_prior_has():
     assert agent.program_names(["linear_discrete", "qran"], "linear") == \
         agent.program_names(["qran", "linear"], "linear") == ("linear", "linear_discrete", "qran")

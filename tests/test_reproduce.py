@@ -7,6 +7,7 @@ benchmark-like run, not a unit test (`pytest -m slow` runs every claim tiny).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import tomllib
@@ -76,6 +77,29 @@ def test_plan_names_overrides_and_dynamics():
     assert one.name == "basis" and one.config.experiment.seeds == 256
     assert reproduce.parse_claims(None) == list(claims.CLAIM_IDS)
     assert reproduce.parse_claims("basis, online-2m") == ["online-2m", "basis"]
+
+
+def test_claims_share_the_conditions_they_have_in_common():
+    """action-set's and basis's first conditions are online-2m's run (the same config but the
+    controllers and trajectory seeds): ``qran reproduce`` cuts them from it, and only from a
+    run that evaluated every controller and kept enough trajectory seeds."""
+    exps = {e.claim: e for e in reproduce.plan(["online-2m", "action-set", "basis"],
+                                                "kinematic", "plain", 64, None)}
+    keys = {c: reproduce.condition_keys(e.config) for c, e in exps.items()}
+    assert keys["action-set"][0] == keys["basis"][0] == keys["online-2m"][0]
+    assert len({keys["online-2m"][0], keys["action-set"][1], keys["basis"][1]}) == 3
+    online = exps["online-2m"].config.experiment
+    done = reproduce.Finished(None, online.trajectory_seeds, online.controllers, {}, "online-2m")
+    finished = {(keys["online-2m"][0],): done}
+    for claim in ("action-set", "basis"):
+        assert reproduce.finished_group(finished, (keys[claim][0],),
+                                        exps[claim].config.experiment) is done
+        assert reproduce.finished_group(finished, (keys[claim][1],),
+                                        exps[claim].config.experiment) is None
+    wider = dataclasses.replace(online, controllers=(*online.controllers, "qran_fallback"))
+    more = dataclasses.replace(online, trajectory_seeds=online.trajectory_seeds + 1)
+    for exp in (wider, more):
+        assert reproduce.finished_group(finished, (keys["online-2m"][0],), exp) is None
 
 
 @pytest.mark.parametrize("args, message", [

@@ -556,8 +556,7 @@ class Program:
           [rows] float32 for the trajectory rows (as ``evaluate``); ``grid_alpha_deg`` and
           ``grid_beta_deg`` [conditions, G]; ``_health``'s (see ``PROBE_AXES``).
         """
-        exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
-        k = min(exp.trajectory_seeds, exp.seeds)
+        n_real = len(group.conditions) * self.experiment.seeds
         outside = sharding.gather(outside_batch(setups, agents.net))[:n_real]
         out = {"centres_outside": outside.astype(np.float32),
                **self._health(group, setups, agents, n_grid)}
@@ -566,11 +565,21 @@ class Program:
         axes = [policy_probe.grid_axes(c.env, n_grid) for c in group.conditions]
         out["grid_alpha_deg"] = np.stack([np.asarray(a) for a, _ in axes])
         out["grid_beta_deg"] = np.stack([np.asarray(b) for _, b in axes])
+        out.update(self._probe_rows(group, *self._trajectory_rows(group, (setups, agents.net)),
+                                    trajectories, n_grid))
+        return out
+
+    def _probe_rows(self, group: Group, setups: Setup, nets: Any,
+                    trajectories: dict[str, tuple[np.ndarray, np.ndarray]],
+                    n_grid: int = policy_probe.GRID) -> dict[str, np.ndarray]:
+        """``q_grid`` and ``agreement`` (``probe``) of the trajectory rows, whose ``setups`` and
+        Q-networks ``nets`` are given."""
+        exp = self.experiment
+        k = min(exp.trajectory_seeds, exp.seeds)
         n_actions = len(group.conditions[0].q.actions)
         if not k:
-            out["q_grid"] = np.zeros((0, n_grid, n_grid, n_actions), np.float32)
-            out["agreement"] = np.zeros((0,), np.float32)
-            return out
+            return {"q_grid": np.zeros((0, n_grid, n_grid, n_actions), np.float32),
+                    "agreement": np.zeros((0,), np.float32)}
         n_rows, fields = k * len(group.conditions), task_of(group.conditions[0]).trajectory_fields
         which = next((c for c in ("linear", "qran") if c in trajectories), None)
         if which is None:
@@ -581,10 +590,8 @@ class Program:
             states, mask = traj.reshape(n_rows, -1, traj.shape[-1]), mask.reshape(n_rows, -1)
         alpha = states[..., fields.index("alpha_deg")]
         beta = states[..., fields.index("beta_deg")]
-        q, agree = probe_batch(*self._trajectory_rows(group, (setups, agents.net)),
-                               alpha, beta, mask, n_grid)
-        out["q_grid"], out["agreement"] = np.asarray(q, np.float32), np.asarray(agree, np.float32)
-        return out
+        q, agree = probe_batch(setups, nets, alpha, beta, mask, n_grid)
+        return {"q_grid": np.asarray(q, np.float32), "agreement": np.asarray(agree, np.float32)}
 
     def _health(self, group: Group, setups: Setup, agents: Agent,
                 n_grid: int) -> dict[str, np.ndarray]:
@@ -617,6 +624,33 @@ class Program:
         n_real = len(group.conditions) * self.experiment.seeds
         log = jax.tree.map(lambda x: x[:n_real], sharding.gather(agents.log))
         return GroupResult(log, outcomes, trajectories, probe, nets)
+
+    def reuse(self, group: Group, done: GroupResult, done_k: int) -> GroupResult:
+        """The group's results cut from ``done``, a finished group of the same conditions,
+        seeds and keys (the same training and evaluation to the bit) that evaluated at least
+        this program's controllers and kept ``done_k`` trajectory seeds per condition, at
+        least as many as this program keeps.
+
+        Outcomes, trajectories and saved nets are cut to this program's controllers and
+        trajectory seeds. The Q grid and the agreement are probed again on the saved nets: the
+        agreement's states are "linear"'s trajectories where it is evaluated (``probe``).
+        """
+        exp, n_cond = self.experiment, len(group.conditions)
+        k = min(exp.trajectory_seeds, exp.seeds)
+
+        def cut(x: np.ndarray) -> np.ndarray:  # the first k of each condition's done_k rows
+            x = np.asarray(x)
+            return x.reshape(n_cond, done_k, *x.shape[1:])[:, :k].reshape(-1, *x.shape[1:])
+
+        trajectories = {c: (cut(t), cut(m)) for c, (t, m) in done.trajectories.items()
+                        if c in exp.controllers}
+        nets = jax.tree.map(cut, done.nets)
+        probe = {n: v for n, v in done.probe.items() if PROBE_AXES[n] != "trajectory_seeds"}
+        if "q_grid" in done.probe:
+            setups = self._trajectory_rows(group, self.setups(group))
+            probe.update(self._probe_rows(group, setups, nets[0], trajectories))
+        return GroupResult(done.log, {c: done.outcomes[c] for c in exp.controllers},
+                           trajectories, probe, nets)
 
     def run(self, progress: bool = True, saver: Saver | None = None) -> Results:
         """Runs every group and returns ``Results`` in the order of ``labels``.

@@ -549,6 +549,14 @@ def group_timing(run: RunData, c: int) -> dict[str, Any] | None:
     return None
 
 
+def _reused_text(*named: tuple[str, Mapping[str, Any]]) -> str:
+    """A note for each (name, timing) whose group ``qran reproduce`` took from an earlier
+    experiment of the process that ran the same condition: its chunks are that run's."""
+    return "".join(f"; the {name}'s chunks are those of `{t['reused_from']}`'s training of the "
+                   "same condition in the same process" for name, t in named
+                   if t.get("reused_from"))
+
+
 def basis_cost_rows(cost: Mapping[str, Any] | None) -> list[Row]:
     """The basis's own cost (``study.basis_cost``): the time saved per slot of a RAN update at
     equal capacity, paired by repeat (a primary row: what Section III claims), and each basis's
@@ -592,6 +600,7 @@ def analyze_basis(run: RunData) -> ClaimResult:
                             end_to_end_primary))
     else:
         a, b = np.asarray(tg["chunk_s"], float), np.asarray(tq["chunk_s"], float)
+        reused = _reused_text(("Gaussian", tg), ("quadratic", tq))
         rng = np.random.default_rng(BOOT_SEED)
         ma = a[rng.integers(0, a.size, (N_BOOT, a.size))].mean(1)
         mb = b[rng.integers(0, b.size, (N_BOOT, b.size))].mean(1)
@@ -601,7 +610,7 @@ def analyze_basis(run: RunData) -> ClaimResult:
         res.rows.append(Row(what, "faster (Section III)",
                             f"{fmt(100 * saving, '+.1f')}% [{fmt(100 * ci[0], '+.1f')}, "
                             f"{fmt(100 * ci[1], '+.1f')}]% (chunk times after compilation, "
-                            f"{a.size} and {b.size} chunks)",
+                            f"{a.size} and {b.size} chunks{reused})",
                             f"Mann-Whitney (chunk times) {fmt_p(mannwhitney_p(a, b))}",
                             verdict_effect(*ci, MARGIN_SPEED, +1), end_to_end_primary))
         for name, g in (("Gaussian", tg), ("quadratic", tq)):
