@@ -478,9 +478,10 @@ def _run_experiment(program, exp: Experiment, verbose: bool = False,
                 groups.append({**done.timing, "conditions": list(group.indices),
                                "reused_from": done.run})
             else:
-                res = _run_group(program, group, clock, bar, done_before, steps_before, groups)
+                res, timing = _run_group(program, group, clock, bar, done_before, steps_before)
+                groups.append(timing)
                 finished[key] = Finished(res, min(ex.trajectory_seeds, ex.seeds),
-                                         tuple(ex.controllers), groups[-1], exp.name)
+                                         tuple(ex.controllers), timing, exp.name)
             done_before += len(group.indices) * ex.seeds * ex.train_episodes
             steps_before += int(res.log.steps.sum())
             per_cond.update(engine.split_group(res, group, ex))  # the assembly Program.run uses
@@ -490,9 +491,9 @@ def _run_experiment(program, exp: Experiment, verbose: bool = False,
 
 
 def _run_group(program: Any, group: Any, clock: Any, bar: Any, done_before: int,
-               steps_before: int, groups: list[dict[str, Any]]) -> Any:
-    """Trains, evaluates and probes one group (``Program.run_group``); appends its timing
-    entry to ``groups`` and returns its ``engine.GroupResult``."""
+               steps_before: int) -> tuple[Any, dict[str, Any]]:
+    """Trains, evaluates and probes one group (``Program.run_group``): its
+    ``engine.GroupResult`` and its entry of the run's "groups" timing."""
     marks: list[tuple[float, int, float]] = []
 
     def progress(eps, steps):
@@ -504,15 +505,14 @@ def _run_group(program: Any, group: Any, clock: Any, bar: Any, done_before: int,
     res = program.run_group(group, progress)
     chunk_s = [(b[0] - a[0]) - (b[2] - a[2]) for a, b in zip(marks, marks[1:], strict=False)]
     steady_steps = marks[-1][1] - marks[0][1] if len(marks) > 1 else 0
-    groups.append({
+    return res, {
         "conditions": list(group.indices),
         "train_s": (marks[-1][0] - t0) if marks else 0.0,
         "agent_steps": int(marks[-1][1]) if marks else 0,
         "chunk_s": chunk_s,
         "steady_s_per_step": (sum(chunk_s) / steady_steps) if steady_steps else float("nan"),
         "group_s": time.perf_counter() - t0,
-    })
-    return res
+    }
 
 
 def _fmt_s(s: float) -> str:
