@@ -208,10 +208,13 @@ def test_poly_q_learning_is_the_normalized_lms_step_on_the_td_target(q_form):
     assert int(qlearning.net_stats(q, net).examples) == 100
 
 
+# fixed grid: a second 150-episode training (~12 s) of what tiles checks; the grid's unit tests
+# and test_baselines_run_through_the_engine keep it in the unit suite
 @pytest.mark.parametrize("sets", [
     ["qlearning.approximator='tiles'"],
-    ["qlearning.q_form='per_action'", "ran.growth='fixed_grid'", "ran.grid_per_dim=9",
-     "ran.capacity=81", "ran.eta0=0.05"],
+    pytest.param(["qlearning.q_form='per_action'", "ran.growth='fixed_grid'",
+                  "ran.grid_per_dim=9", "ran.capacity=81", "ran.eta0=0.05"],
+                 marks=pytest.mark.slow),
 ], ids=["tiles", "fixed-grid"])
 def test_tiles_and_the_fixed_grid_learn_mountain_car(sets):
     """The positive control of configs/controls: Sutton & Barto's Fig. 10.2 reaches about

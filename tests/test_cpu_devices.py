@@ -90,6 +90,9 @@ PROBES = textwrap.dedent("""
 """)
 
 
+# two fresh interpreters compiling three probes each (~40 s); the engine on four devices
+# (tests/test_engine.py) keeps sharding in the unit suite
+@pytest.mark.slow
 def test_probes_on_two_devices_equal_one_device():
     n, text = _child(PROBES, QRAN_CPU_DEVICES="2")
     assert n == "2"

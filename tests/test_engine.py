@@ -165,6 +165,9 @@ def test_program_names_add_what_every_run_of_the_prior_has():
         "qran", "qran_fallback", "ran", "ran_discrete")
 
 
+# seven runs (~20 s); test_same_seed_same_numbers_and_independent_of_batch keeps the batch
+# independence in the unit suite
+@pytest.mark.slow
 def test_sweep_grid_equals_separate_runs():
     sweep = ["sweep.ran.eta0=[0.1, 0.3]", "sweep.qlearning.epsilon0=[0.0, 0.1, 0.2]"]
     grid = engine.run(small_config(*sweep, seeds=2), progress=False)
@@ -192,7 +195,9 @@ SHARDED = textwrap.dedent("""
 
 
 def test_four_devices_equal_one_device():
-    sets = [*SMALL, "experiment.seeds=6"]  # 6 agents padded to 8 over 4 devices
+    # 5 agents padded to 8 over 4 devices; on one device, the program of
+    # test_same_seed_same_numbers_and_independent_of_batch's 5 seeds
+    sets = [*SMALL, "experiment.seeds=5"]
     proc = subprocess.run(
         [sys.executable, "-c", SHARDED, str(ROOT / "configs" / "quickstart.toml"), json.dumps(sets)],
         capture_output=True, text=True, timeout=600, cwd=ROOT,

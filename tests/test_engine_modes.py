@@ -116,6 +116,9 @@ def _first_episode_steps(setup, learner: agent.Agent) -> int:
 # Chunking, x64
 
 
+# two chunk sizes, two compiles (~18 s); test_checkpoint's resume at a chunk boundary keeps
+# the cut in the unit suite
+@pytest.mark.slow
 def test_chunk_size_does_not_change_any_number():
     a = engine.run(make(experiment={"chunk_steps": 400, "controllers": ["qran"]}), progress=False)
     b = engine.run(make(experiment={"chunk_steps": 97, "controllers": ["qran"]}), progress=False)

@@ -46,7 +46,7 @@ def test_decisions_come_every_period_and_departures_are_counted(runs):
 def test_with_one_action_twice_the_rollouts_tie_and_nothing_departs():
     """Common random numbers: two copies of one action get the same rollout returns, so pi'
     keeps pi's action and replays pi's episode step for step, under camera noise too."""
-    env = docking.EnvParams(start_distance_m=0.8, t_max=120)
+    env = docking.EnvParams(sensing="camera", start_distance_m=0.8, t_max=120)
     imp, base = headroom.headroom(env, ControllerParams(), (8.0, 8.0), 0.99, KEY, 3, rollouts=2)
     assert int(np.asarray(imp.departures).sum()) == 0
     np.testing.assert_array_equal(imp.steps, base.steps)

@@ -175,21 +175,22 @@ def test_the_one_agent_batch_has_the_runs_keys_for_that_seed(tiny_run):
 
 def test_the_replays_of_a_runs_controllers_share_one_program(tiny_run, episode):
     """The controller is traced (``names[index]``): replaying "linear" and "qran" of one run
-    compiles one program. Its "qran" replay is the one-controller program's (``episode``) to the
-    bit, and its "linear" one commands eq. (15) of the observation each step starts from."""
+    takes the program that replayed ``episode`` (its "qran" episode), with nothing compiled
+    again. Its "qran" replay is ``episode`` to the bit, and its "linear" one commands eq. (15)
+    of the observation each step starts from."""
     source = replay.load_source(tiny_run)
     choice = replay.choose(source, "qran", 0, 0)
     plan = replay.training_plan(source.config, choice, "saved")
     nets = replay.placeholder_nets(plan.cond, *replay.saved_nets(source, plan, choice))
     row = jax.tree.map(lambda x: x[plan.row], plan.setups)
-    both = ("linear", "qran")
+    names = replay.replay_names(source.config, plan.cond, "qran")
     compiled = replay._replay_arrays._jitted._cache_size
     before = compiled()
     first, rows = {}, {}
-    for w in both:
+    for w in ("linear", "qran"):
         first[w], rows[w] = jax.device_get(replay._replay_arrays(
-            row, *nets, jnp.int32(0), both, jnp.int32(both.index(w)), plan.cond.env.t_max))
-    assert compiled() == before + 1
+            row, *nets, jnp.int32(0), names, jnp.int32(names.index(w)), plan.cond.env.t_max))
+    assert before >= 1 and compiled() == before
     n = episode.steps
     np.testing.assert_array_equal(rows["qran"]["v_rot"][:n], episode.v_rot)
     np.testing.assert_array_equal(rows["qran"]["pose"][:n], episode.pose[1:])
@@ -200,11 +201,13 @@ def test_the_replays_of_a_runs_controllers_share_one_program(tiny_run, episode):
     assert live.sum() > 10
     np.testing.assert_allclose(rows["linear"]["v_rot"][live], expected[live], atol=1e-4)
     # the evaluation's program's names: the run's controllers, "qran", the prior's two
-    names = lambda c: replay.replay_names(source.config, plan.cond, c)  # noqa: E731
-    assert names("qran") == ("linear", "linear_discrete", "qran")
-    assert names("linear") == names("qran")
+    names_of = lambda c: replay.replay_names(source.config, plan.cond, c)  # noqa: E731
+    assert names == ("linear", "linear_discrete", "qran") == names_of("linear")
 
 
+# a run and its replay at H = 3 (~20 s); the engine's hold (test_variants) and the replay's
+# agreement with its run (test_episode_agrees_with_the_saved_trajectory) stay in the unit suite
+@pytest.mark.slow
 def test_a_replay_holds_the_q_controllers_choice_over_the_decision_period():
     """With ``qlearning.decision_period = 3`` the Q-based controllers hold each choice 3 steps
     in the engine's evaluation, and so does the replay of that episode. ``qran_fallback`` with a

@@ -343,7 +343,8 @@ def test_keep_leaves_a_claim_of_the_same_config_and_reruns_a_changed_one(tiny, t
     assert cli.main([*args, "--keep"]) == 0  # no --force needed: nothing is replaced
     assert "online-2m (kinematic): kept" in capsys.readouterr().err
     assert (run / "metrics.npz").read_bytes() == before
-    assert cli.main([*args, "--keep", "--set", "experiment.eval_poses=3"]) == 0
-    assert "kept" not in capsys.readouterr().err  # another config: run again
-    with np.load(run / "metrics.npz") as npz:
-        assert npz["eval_qran_success"].shape[-1] == 3
+    # another config (a learning rate, data: the tiny run's compiled programs serve): run again
+    assert cli.main([*args, "--keep", "--set", "ran.eta0=0.2"]) == 0
+    assert "kept" not in capsys.readouterr().err
+    assert json.loads((run / "config.json").read_text())["ran"]["eta0"] == 0.2
+    assert (run / "metrics.npz").read_bytes() != before

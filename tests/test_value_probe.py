@@ -80,7 +80,9 @@ def test_q_matches_a_step_by_step_reference(probe):
         np.testing.assert_allclose(np.asarray(probe.q[i, j]), values, rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("sensing", ["ideal", "camera"])
+# camera: another compile (~14 s) of what the ideal case checks; the CRN under camera noise
+# stays in the unit suite through test_headroom (its rollouts are this module's branches)
+@pytest.mark.parametrize("sensing", ["ideal", pytest.param("camera", marks=pytest.mark.slow)])
 def test_identical_actions_give_exactly_zero_gap(sensing):
     env = EnvParams(sensing=sensing, start_distance_m=0.3, t_max=300)
     probe = vp.action_gaps(env, CP, (8.0, 8.0), GAMMA, KEY, 2, S)
