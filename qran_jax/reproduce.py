@@ -41,6 +41,7 @@ import json
 import os
 import re
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -741,19 +742,83 @@ def headroom_docs(runs_dir: Path, label: str | None = None) -> list[dict[str, An
     return sorted(docs, key=lambda d: (d.get("label", ""), d.get("decision_period", 0)))
 
 
+def claim_runs(runs_dir: Path, dyn: str, both: bool) -> dict[str, results_mod.RunData | None]:
+    """Every claim's run of dynamics ``dyn`` under ``runs_dir`` (None where it has none)."""
+    runs: dict[str, results_mod.RunData | None] = {}
+    for claim in claims_mod.CLAIM_IDS:
+        path = runs_dir / run_name(claim, dyn, both)
+        runs[claim] = results_mod.load_run(path) if (path / "metrics.npz").is_file() else None
+    return runs
+
+
+Drawn = tuple[list[str], list[claims_mod.Strip], str]  # a claim's figures, strips, strip note
+
+
+def draw_claim(claim: str, run: results_mod.RunData,
+               runs: dict[str, results_mod.RunData | None], fig_dir: Path) -> Drawn:
+    """A claim's figures and episode strips, drawn into ``fig_dir`` (REPORT.md's links)."""
+    figures = make_figures(claim, run, runs, fig_dir)
+    return (figures, *make_strips(run, fig_dir))
+
+
+def draw_claims(out: Path, dynamics: str) -> dict[tuple[str, str], Drawn]:
+    """``draw_claim`` of every claim run under ``out/runs``, by (dynamics, claim)."""
+    drawn = {}
+    for dyn in dynamics_list(dynamics):
+        runs = claim_runs(out / "runs", dyn, dynamics == "both")
+        for claim, run in runs.items():
+            if run is not None:
+                drawn[(dyn, claim)] = draw_claim(claim, run, runs, out / "figures")
+    return drawn
+
+
+class Beside(threading.Thread):
+    """``draw_claims`` in a thread of its own, while the later parts run.
+
+    The claims' figures and strips need only the claims' runs. Drawn in the main thread after
+    every part, they kept one core busy while the other waited; beside the headroom they use
+    what its two devices leave. ``result()`` waits for them, raises what the drawing raised,
+    and records the thread's wall and compile seconds in ``parts``.
+    """
+
+    NAME = "claims' figures and strips (beside the later parts)"
+
+    def __init__(self, out: Path, dynamics: str, parts: dict[str, dict[str, float]]) -> None:
+        super().__init__(daemon=True, name="draw-claims")  # an interrupt need not wait for it
+        self._args, self._parts = (out, dynamics), parts
+        self._drawn: dict[tuple[str, str], Drawn] = {}
+        self._error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            t0 = time.perf_counter()
+            with compile_cache.CompileClock() as clock:
+                self._drawn = draw_claims(*self._args)
+            self._parts[self.NAME] = {"wall_s": round(time.perf_counter() - t0, 1),
+                                      "compile_s": round(clock.seconds, 1)}
+        except BaseException as err:  # noqa: BLE001 (re-raised in the main thread)
+            self._error = err
+
+    def result(self) -> dict[tuple[str, str], Drawn]:
+        self.join()
+        if self._error is not None:
+            raise self._error
+        return self._drawn
+
+
 def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance: dict[str, Any],
-                 command: str) -> tuple[Path, int]:
+                 command: str, drawn: dict[tuple[str, str], Drawn] | None = None
+                 ) -> tuple[Path, int]:
     """Analyses every claim from the run directories under ``out/runs`` and writes REPORT.md,
     report.json and the figures; then every study run found there and "What it takes".
+    ``drawn``: claims' figures and strips drawn already (``draw_claims``), by (dynamics, claim).
     Returns (REPORT.md's path, the number of figures)."""
+    drawn = drawn or {}
     runs_dir, fig_dir = out / "runs", out / "figures"
     both = dynamics == "both"
     results, metas, n_fig = [], [], 0
     for dyn in dynamics_list(dynamics):
-        runs: dict[str, results_mod.RunData | None] = {}
-        for claim in claims_mod.CLAIM_IDS:
-            path = runs_dir / run_name(claim, dyn, both)
-            runs[claim] = results_mod.load_run(path) if (path / "metrics.npz").is_file() else None
+        runs = claim_runs(runs_dir, dyn, both)
         for claim in claims_mod.CLAIM_IDS:
             res = claim_analyses.analyze(claim, runs, dyn)
             if res.run and claim in learner_claims():
@@ -765,8 +830,9 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
                     res.measured["learner"] = docs[0]
             run = runs[claim]
             if run is not None:
-                res.figures = make_figures(claim, run, runs, fig_dir)
-                res.strips, res.strip_note = make_strips(run, fig_dir)
+                res.figures, res.strips, res.strip_note = (
+                    drawn[(dyn, claim)] if (dyn, claim) in drawn
+                    else draw_claim(claim, run, runs, fig_dir))
                 n_fig += len(res.figures) + sum(1 for s in res.strips if s.path)
                 metas.append(_run_meta(run, claim, dyn))
             results.append(res)
@@ -893,6 +959,7 @@ def main(args: argparse.Namespace) -> int:
 
     profile_label = args.profile or "as in configs/paper (paper)"
     diverged: list[tuple[Experiment, str]] = []
+    beside: Beside | None = None
     parts: dict[str, dict[str, float]] = {}
     if not args.report_only:
         print(f"qran reproduce: {len(experiments)} experiment{'s' if len(experiments) != 1 else ''} "
@@ -901,6 +968,9 @@ def main(args: argparse.Namespace) -> int:
         with part_clock("claims", parts):
             diverged = run_all(experiments, out / "runs", profile_label, args.verbose,
                                keep=args.keep)
+        if claims and jax.process_index() == 0:
+            beside = Beside(out, args.dynamics, parts)
+            beside.start()
         if args.headroom_poses > 0:
             with part_clock("headroom", parts):
                 run_headroom(headroom_targets(experiments, config_dir), out / "runs",
@@ -917,6 +987,7 @@ def main(args: argparse.Namespace) -> int:
                 ladder_mod.run(*ladder, out / "runs", args.seeds or ladder_mod.SEEDS)
     if jax.process_index() != 0:
         return 0
+    drawn = beside.result() if beside else None
     provenance = {
         "git": provenance_mod.git_info(Path(__file__).resolve().parents[1]),
         "versions": provenance_mod.package_versions(), "device": provenance_mod.device_info(),
@@ -928,7 +999,7 @@ def main(args: argparse.Namespace) -> int:
     t_report = time.perf_counter()
     path, n_fig = write_report(out, [*claims, *studies, *controls,
                                      *([ladder_mod.LADDER_ID] if ladder else [])],
-                               args.dynamics, provenance, command_line(args))
+                               args.dynamics, provenance, command_line(args), drawn)
     now = time.perf_counter()
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
           f"({_fmt_s(now - start)}; the report {_fmt_s(now - t_report)})")

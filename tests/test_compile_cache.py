@@ -42,3 +42,22 @@ def test_compile_clock_counts_the_compiles_inside_it_only():
     seen = (clock.programs, clock.seconds)
     jax.jit(lambda x: x * 5.0).lower(np.ones(3, np.float32)).compile()
     assert (clock.programs, clock.seconds) == seen
+
+
+def test_compile_clock_counts_its_own_threads_compiles_only():
+    import threading
+
+    import numpy as np
+
+    inner = {}
+
+    def beside():
+        with compile_cache.CompileClock() as clock:
+            jax.jit(lambda x: x * 7.0 - 3.0).lower(np.ones(11, np.float32)).compile()
+        inner["programs"] = clock.programs
+
+    with compile_cache.CompileClock() as outer:
+        thread = threading.Thread(target=beside)
+        thread.start()
+        thread.join()
+    assert inner["programs"] == 1 and outer.programs == 0

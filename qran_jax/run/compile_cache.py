@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import threading
 from pathlib import Path
 
 
@@ -53,19 +54,25 @@ BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 
 class CompileClock:
     """Seconds JAX spends compiling programs (or loading them from the persistent cache) while
-    the clock runs, and how many: ``with CompileClock() as clock: ...; clock.seconds``."""
+    the clock runs, and how many: ``with CompileClock() as clock: ...; clock.seconds``.
+
+    Only the compiles of the thread that started the clock count (JAX reports each in the
+    thread that compiles), so work drawn in another thread meanwhile is not counted here.
+    """
 
     def __init__(self) -> None:
         self.seconds, self.programs = 0.0, 0
+        self._thread: int | None = None
 
     def _listen(self, event: str, duration: float, **_: object) -> None:
-        if event == BACKEND_COMPILE_EVENT:
+        if event == BACKEND_COMPILE_EVENT and threading.get_ident() == self._thread:
             self.seconds += duration
             self.programs += 1
 
     def __enter__(self) -> CompileClock:
         import jax
 
+        self._thread = threading.get_ident()
         jax.monitoring.register_event_duration_secs_listener(self._listen)
         return self
 
