@@ -777,8 +777,8 @@ class Beside(threading.Thread):
 
     The claims' figures and strips need only the claims' runs. Drawn in the main thread after
     every part, they kept one core busy while the other waited; beside the headroom they use
-    what its two devices leave. ``result()`` waits for them, raises what the drawing raised,
-    and records the thread's wall and compile seconds in ``parts``.
+    what its two devices leave. ``result()`` waits for them and raises what the drawing
+    raised; the thread's wall and compile seconds are a part of ``parts`` (``part_clock``).
     """
 
     NAME = "claims' figures and strips (beside the later parts)"
@@ -791,11 +791,8 @@ class Beside(threading.Thread):
 
     def run(self) -> None:
         try:
-            t0 = time.perf_counter()
-            with compile_cache.CompileClock() as clock:
+            with part_clock(self.NAME, self._parts):
                 self._drawn = draw_claims(*self._args)
-            self._parts[self.NAME] = {"wall_s": round(time.perf_counter() - t0, 1),
-                                      "compile_s": round(clock.seconds, 1)}
         except BaseException as err:  # noqa: BLE001 (re-raised in the main thread)
             self._error = err
 
