@@ -429,7 +429,7 @@ def finished_group(finished: dict[tuple[str, ...], Finished], key: tuple[str, ..
     done = finished.get(key)
     if done is None or not set(exp.controllers) <= set(done.controllers):
         return None
-    return done if min(exp.trajectory_seeds, exp.seeds) <= done.trajectory_seeds else None
+    return done if exp.kept_seeds <= done.trajectory_seeds else None
 
 
 def run_experiment(exp: Experiment, verbose: bool = False,
@@ -481,7 +481,7 @@ def _run_experiment(program, exp: Experiment, verbose: bool = False,
             else:
                 res, timing = _run_group(program, group, clock, bar, done_before, steps_before)
                 groups.append(timing)
-                finished[key] = Finished(res, min(ex.trajectory_seeds, ex.seeds),
+                finished[key] = Finished(res, ex.kept_seeds,
                                          tuple(ex.controllers), timing, exp.name)
             done_before += len(group.indices) * ex.seeds * ex.train_episodes
             steps_before += int(res.log.steps.sum())

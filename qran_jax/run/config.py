@@ -103,6 +103,12 @@ class ExperimentConfig:
         for name in self.controllers:
             check_choice(own, "controllers", name, CONTROLLERS)
 
+    @property
+    def kept_seeds(self) -> int:
+        """The seeds per condition whose trajectories (and nets) a run keeps: the first
+        ``trajectory_seeds``, at most ``seeds``."""
+        return min(self.trajectory_seeds, self.seeds)
+
 
 @dataclasses.dataclass(frozen=True)
 class SupervisedConfig:

@@ -532,7 +532,7 @@ class Program:
     def _trajectory_row_ids(self, group: Group) -> np.ndarray:
         """The rows of the first ``trajectory_seeds`` seeds of each condition."""
         exp = self.experiment
-        k = min(exp.trajectory_seeds, exp.seeds)
+        k = exp.kept_seeds
         return np.concatenate([np.arange(c * exp.seeds, c * exp.seeds + k)
                                for c in range(len(group.conditions))]).astype(np.int32)
 
@@ -575,7 +575,7 @@ class Program:
         """``q_grid`` and ``agreement`` (``probe``) of the trajectory rows, whose ``setups`` and
         Q-networks ``nets`` are given."""
         exp = self.experiment
-        k = min(exp.trajectory_seeds, exp.seeds)
+        k = exp.kept_seeds
         n_actions = len(group.conditions[0].q.actions)
         if not k:
             return {"q_grid": np.zeros((0, n_grid, n_grid, n_actions), np.float32),
@@ -636,7 +636,7 @@ class Program:
         agreement's states are "linear"'s trajectories where it is evaluated (``probe``).
         """
         exp, n_cond = self.experiment, len(group.conditions)
-        k = min(exp.trajectory_seeds, exp.seeds)
+        k = exp.kept_seeds
 
         def cut(x: np.ndarray) -> np.ndarray:  # the first k of each condition's done_k rows
             x = np.asarray(x)
@@ -681,7 +681,7 @@ class Program:
 def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
     """A group's agent-major arrays cut into per-condition (log, outcomes, trajectories, probe,
     nets)."""
-    k = min(exp.trajectory_seeds, exp.seeds)
+    k = exp.kept_seeds
     out = {}
     for j, i in enumerate(group.indices):
         rows = slice(j * exp.seeds, (j + 1) * exp.seeds)
