@@ -8,11 +8,26 @@ for this release only.
 
 import contextlib
 import importlib
+import importlib.metadata
+import pathlib
+import tomllib
 import warnings
 
 from qran_jax.run import cpu_target as _cpu_target
 
-__version__ = "0.1.0"
+
+def _version() -> str:
+    """The installed distribution's version, else pyproject.toml's beside the package (a tree
+    put on PYTHONPATH), else "unknown"."""
+    with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+        return importlib.metadata.version("qran_jax")
+    pyproject = pathlib.Path(__file__).resolve().parents[1] / "pyproject.toml"
+    with contextlib.suppress(OSError, tomllib.TOMLDecodeError, KeyError):
+        return str(tomllib.loads(pyproject.read_text())["project"]["version"])
+    return "unknown"
+
+
+__version__ = _version()
 
 # Before any JAX computation starts the CPU backend: the same code on every x86-64. A bad
 # QRAN_CPU_ISA is left for `qran` to report in one line (and for fingerprint() to raise).

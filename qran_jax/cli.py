@@ -60,12 +60,19 @@ def _run(args: argparse.Namespace) -> int:
     from qran_jax.run import config as cfg_mod
     from qran_jax.run import engine, results, sharding
 
-    sharding.maybe_initialize_distributed()
-    compile_cache.from_args(args)
+    if args.keys is None:
+        sharding.maybe_initialize_distributed()
+        compile_cache.from_args(args)
 
     overrides = list(args.set or [])
     if args.seeds is not None:
         overrides.append(f"experiment.seeds={args.seeds}")
+    if args.keys is not None:  # list the sections or a section's keys; run nothing
+        print("\n".join(cfg_mod.keys(args.keys or None, args.config, overrides)))
+        return 0
+    if args.config is None:
+        raise UsageError("qran run needs CONFIG (a TOML config or a run's config.json); "
+                         "qran run --keys lists the config sections")
     raw = cfg_mod.read(args.config)
     if not raw:
         raise UsageError(f"config file {args.config} is empty; give at least one section "
@@ -183,6 +190,28 @@ def _plot(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from None
     out = plots.save(fig, args.out or run_dir / "figures" / f"{args.figure}.png")
     print(f"wrote {out}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    """Writes a run's evaluation outcomes (or, with --training, its training log) as one long
+    table (docs/outputs.md, "A long table for plotting scripts")."""
+    from pathlib import Path
+
+    from qran_jax.run import export, results
+
+    default = "training.csv" if args.training else "eval.csv"
+    try:
+        run = results.load_run(args.run_dir)
+        rows = export.training_rows(run) if args.training else export.eval_rows(run)
+        if args.out == "-":  # the table alone on stdout, the line on stderr
+            export.write_csv(rows, sys.stdout)
+            print(f"wrote - ({len(rows)} rows)", file=sys.stderr)
+            return 0
+        out = export.write_table(rows, args.out or Path(args.run_dir) / default)
+    except (results.RunDirError, export.ExportError) as err:
+        raise UsageError(str(err)) from None
+    print(f"wrote {out} ({len(rows)} rows)")
     return 0
 
 
@@ -336,6 +365,21 @@ def _versions() -> dict[str, str]:
             "backend": jax.default_backend(), "devices": str(jax.device_count())}
 
 
+# What `qran reproduce` costs, every part, empty compilation cache (docs/benchmarks.md).
+REPRODUCE_TIMES = """\
+time it takes (every part, an empty compilation cache; docs/benchmarks.md):
+  --seeds 64    2-core CPU: 9.3 min (reports/cpu-64)
+  --seeds 256   the default: on a 2-core CPU several times the 64-seed run (not measured); use a GPU
+  --seeds 1024  one NVIDIA H200: 6.1 min (reports/paper); the MJX base's claims alone 12.3 min
+  --dynamics mjx is about 6x slower than kinematic on a CPU
+
+examples:
+  qran reproduce --seeds 64 --out reports/cpu-64
+  qran reproduce --only online-2m --seeds 16 --out runs/quick
+  qran reproduce --report-only --seeds 64 --out reports/cpu-64   (redraw from DIR/runs)
+"""
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="qran", description="Q-RAN docking experiments in JAX (see README.md)."
@@ -344,7 +388,11 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     run = sub.add_parser("run", help="train and evaluate Q-RAN as a TOML config says")
-    run.add_argument("config", help="path to a TOML config (see configs/) or a run's config.json")
+    run.add_argument("config", nargs="?",
+                     help="path to a TOML config (see configs/) or a run's config.json")
+    run.add_argument("--keys", nargs="?", const="", metavar="SECTION",
+                     help="list the config sections, or SECTION's keys with their defaults "
+                     "(CONFIG's values if given), one per line, and exit")
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                      help="override one config value (repeatable), e.g. --set ran.eta0=0.1")
     run.add_argument("--seeds", type=int, help="shorthand for --set experiment.seeds=N")
@@ -371,6 +419,17 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("--condition", type=int, default=0, help="condition index (default 0)")
     plot.add_argument("--out", help="image file (default RUN_DIR/figures/<figure>.png)")
     plot.set_defaults(func=_plot)
+
+    exp = sub.add_parser("export", help="write a run's evaluation outcomes (or, with "
+                         "--training, its training log) as one long table")
+    exp.add_argument("run_dir", metavar="RUN_DIR", help="output directory of `qran run`")
+    exp.add_argument("--out", metavar="FILE", help="FILE.csv or FILE.parquet (needs pyarrow); "
+                     "- writes CSV to stdout (default RUN_DIR/eval.csv, with --training "
+                     "RUN_DIR/training.csv)")
+    exp.add_argument("--training", action="store_true",
+                     help="one row per condition x seed x training episode instead of one per "
+                     "condition x seed x controller x evaluation pose")
+    exp.set_defaults(func=_export)
 
     probe = sub.add_parser("probe", help="action gap Q(s,a) - Q(s,a') under the prior "
                            "controller (docs/probes.md)")
@@ -427,9 +486,18 @@ def _parser() -> argparse.ArgumentParser:
                      help="override one value of a CONFIG (repeatable)")
     ren.set_defaults(func=_render)
 
-    rep = sub.add_parser("reproduce", help="run every claim of Section V (configs/paper) and "
-                         "write DIR/REPORT.md with figures and verdicts")
-    rep.add_argument("--seeds", type=int, help="seeds per condition (default: the configs', 256)")
+    rep = sub.add_parser(
+        "reproduce", help="run every claim of Section V (configs/paper) and write "
+        "DIR/REPORT.md with figures and verdicts",
+        description="Runs every claim of the paper's Section V (configs/paper/*.toml) over many\n"
+        "seeds, with the behaviour policy, the rollout headroom, the switching-line probes\n"
+        "and the learners beside the claims; writes DIR/REPORT.md (verdicts, tables,\n"
+        "figures) and DIR/report.json (configs/paper/README.md).", epilog=REPRODUCE_TIMES,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    rep_required = rep.add_argument_group("required")
+    rep_required.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    rep.add_argument("--seeds", type=int, help="seeds per condition (default: the configs', 256; "
+                     "the time each count takes is below)")
     rep.add_argument("--dynamics", choices=("kinematic", "mjx", "both"), default="kinematic",
                      help="robot base (default kinematic; both: each claim on each)")
     rep.add_argument("--profile", metavar="NAME",
@@ -442,7 +510,6 @@ def _parser() -> argparse.ArgumentParser:
                      "learnability ladder (ladder); studies, controls and the ladder are not run "
                      "by default; the report still lists every claim")
     rep.add_argument("--root-seed", type=int, help="experiment.root_seed for every claim")
-    rep.add_argument("--out", required=True, metavar="DIR", help="output directory")
     rep.add_argument("--force", action="store_true",
                      help="rerun into an existing DIR (replacing the selected claims' runs)")
     rep.add_argument("--keep", action="store_true",

@@ -56,7 +56,9 @@ from qran_jax.study import ladder as ladder_mod
 from qran_jax.study import provenance as provenance_mod
 from qran_jax.study import studies as studies_mod
 from qran_jax.viz.report_figures import (
+    KeptStrips,
     control_figures,
+    kept_strips,
     ladder_figure,
     line_figures,
     make_figures,
@@ -550,6 +552,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
 
     stream = stream or sys.stderr
     device = provenance_mod.device_info()
+    source = provenance_mod.source_info()
     total = sum(e.cost for e in experiments)
     done = kept = 0.0
     start = time.perf_counter()
@@ -580,7 +583,7 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
             "root_seed": exp.config.experiment.root_seed,
             "eval_poses": exp.config.experiment.eval_poses, "overrides": exp.overrides,
             "device_kind": device["device_kind"], "xla_flags": device["xla_flags"],
-            **timing, **(exp.study or {}),
+            "source": source, **timing, **(exp.study or {}),
         }
         if jax.process_index() == 0:  # every host computed the gathered results; one writes
             summary = results_mod.write_run(runs_dir / exp.name, cfg, res, force=True,
@@ -619,6 +622,7 @@ def _run_meta(run: results_mod.RunData, claim: str, dyn: str) -> dict[str, Any]:
         "seeds": run.seeds, "root_seed": int(run.experiment.get("root_seed", 0)),
         "eval_poses": run.experiment.get("eval_poses"), "wall_s": m.get("wall_s"),
         "compile_s": m.get("compile_s"), "device_kind": m.get("device_kind", "?"),
+        "jaxlib": (run.config.get("versions") or {}).get("jaxlib"), "source": m.get("source"),
         "groups": m.get("groups", []),
     }
 
@@ -755,10 +759,12 @@ Drawn = tuple[list[str], list[claims_mod.Strip], str]  # a claim's figures, stri
 
 
 def draw_claim(claim: str, run: results_mod.RunData,
-               runs: dict[str, results_mod.RunData | None], fig_dir: Path) -> Drawn:
-    """A claim's figures and episode strips, drawn into ``fig_dir`` (REPORT.md's links)."""
+               runs: dict[str, results_mod.RunData | None], fig_dir: Path,
+               kept: KeptStrips | None = None) -> Drawn:
+    """A claim's figures and episode strips, drawn into ``fig_dir`` (REPORT.md's links);
+    ``kept``: an earlier report's strips over the same runs (``make_strips``)."""
     figures = make_figures(claim, run, runs, fig_dir)
-    return (figures, *make_strips(run, fig_dir))
+    return (figures, *make_strips(run, fig_dir, kept))
 
 
 def draw_claims(out: Path, dynamics: str) -> dict[tuple[str, str], Drawn]:
@@ -804,11 +810,12 @@ class Beside(threading.Thread):
 
 
 def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance: dict[str, Any],
-                 command: str, drawn: dict[tuple[str, str], Drawn] | None = None
-                 ) -> tuple[Path, int]:
+                 command: str, drawn: dict[tuple[str, str], Drawn] | None = None,
+                 kept: KeptStrips | None = None) -> tuple[Path, int]:
     """Analyses every claim from the run directories under ``out/runs`` and writes REPORT.md,
     report.json and the figures; then every study run found there and "What it takes".
-    ``drawn``: claims' figures and strips drawn already (``draw_claims``), by (dynamics, claim).
+    ``drawn``: claims' figures and strips drawn already (``draw_claims``), by (dynamics, claim);
+    ``kept``: the strips an earlier report over these runs drew (``kept_strips``).
     Returns (REPORT.md's path, the number of figures)."""
     drawn = drawn or {}
     runs_dir, fig_dir = out / "runs", out / "figures"
@@ -829,7 +836,7 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
             if run is not None:
                 res.figures, res.strips, res.strip_note = (
                     drawn[(dyn, claim)] if (dyn, claim) in drawn
-                    else draw_claim(claim, run, runs, fig_dir))
+                    else draw_claim(claim, run, runs, fig_dir, kept))
                 n_fig += len(res.figures) + sum(1 for s in res.strips if s.path)
                 metas.append(_run_meta(run, claim, dyn))
             results.append(res)
@@ -891,6 +898,21 @@ def _ladder_order() -> list[str]:
         return []
 
 
+def earlier_report(out: Path) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """What the report.json already in ``out`` says of the runs under ``out/runs``, read before
+    a ``--report-only`` pass replaces it: the provenance of the invocation that made them (its
+    own, or the one it carried if it was a report-only pass too; None where there is none),
+    and the episode strips it drew (``kept_strips``)."""
+    try:
+        doc = json.loads((out / "report.json").read_text())
+        prov = doc["provenance"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None, {}
+    if not isinstance(prov, dict):
+        return None, {}
+    return (prov.get("runs_made_by") if prov.get("report_only") else prov), kept_strips(doc)
+
+
 def _write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_text(text)
@@ -913,8 +935,18 @@ def command_line(args: argparse.Namespace) -> str:
         parts += ["--ladder-cells", args.ladder_cells]
     for item in args.set or []:
         parts += ["--set", item]
-    parts += ["--out", str(args.out)]
+    parts += ["--out", output_name(Path(args.out))]
     return " ".join(parts)
+
+
+def output_name(out: Path) -> str:
+    """``out`` as a reader of the report would name it: relative to the repository (or the
+    working directory) where it lies inside, else its name alone, never a host's path."""
+    resolved = out.resolve()
+    for base in (provenance_mod.PACKAGE_DIR.parent, Path.cwd().resolve()):
+        if resolved.is_relative_to(base) and resolved != base:
+            return resolved.relative_to(base).as_posix()
+    return out.name or str(out)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -946,9 +978,11 @@ def main(args: argparse.Namespace) -> int:
     learners = ladder_spec() if args.learners and not args.report_only else None
     if args.ladder_cells is not None and ladder is None:
         raise ReproduceError("--ladder-cells: only with --only ladder")
+    runs_made_by, kept = None, {}
     if args.report_only:
         if not (out / "runs").is_dir():
             raise ReproduceError(f"--report-only: {out / 'runs'} not found")
+        runs_made_by, kept = earlier_report(out)
     elif out.exists() and not (args.force or args.keep):
         raise FileExistsError(f"output directory {out} exists; pass --force to rerun into it")
     cache = None if args.report_only else compile_cache.from_args(args)
@@ -986,17 +1020,20 @@ def main(args: argparse.Namespace) -> int:
         return 0
     drawn = beside.result() if beside else None
     provenance = {
-        "git": provenance_mod.git_info(Path(__file__).resolve().parents[1]),
+        "source": provenance_mod.source_info(),
         "versions": provenance_mod.package_versions(), "device": provenance_mod.device_info(),
-        "wall_s": time.perf_counter() - start, "compile_cache": str(cache) if cache else None,
+        "wall_s": time.perf_counter() - start, "compile_cache": "used" if cache else None,
         "profile": args.profile or "paper (configs/paper)", "dynamics": args.dynamics,
         "claims": claims, "studies": studies, "controls": controls,
         "ladder": ladder is not None, "parts": parts,
     }
+    if args.report_only:
+        provenance["report_only"] = True
+        provenance["runs_made_by"] = runs_made_by
     t_report = time.perf_counter()
     path, n_fig = write_report(out, [*claims, *studies, *controls,
                                      *([ladder_mod.LADDER_ID] if ladder else [])],
-                               args.dynamics, provenance, command_line(args), drawn)
+                               args.dynamics, provenance, command_line(args), drawn, kept)
     now = time.perf_counter()
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
           f"({_fmt_s(now - start)}; the report {_fmt_s(now - t_report)})")

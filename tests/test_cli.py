@@ -32,10 +32,10 @@ def test_version_and_help():
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--set", "ran.eta_0=0.1"], "unknown key [ran] eta_0 (did you mean 'eta0'?)"),
+    (["--set", "ran.eta_0=0.1"], "[ran] eta_0: unknown key; did you mean eta0?"),
     (["--set", "ran.basis=cubic"], "allowed: gaussian, quadratic"),
-    (["--set", "qlearning.gamma=2"], "allowed: [0, 1]"),
-    (["--set", "env.dt=-0.1"], "EnvParams.dt"),
+    (["--set", "qlearning.gamma=2"], "[qlearning] gamma = 2.0: out of range; allowed: 0..1"),
+    (["--set", "env.dt=-0.1"], "[env] dt = -0.1: out of range; allowed: > 0"),
 ])
 def test_bad_input_is_one_line_and_status_2(tmp_path, args, message):
     proc = qran("run", QUICK, *args, "--out", str(tmp_path / "o"))
@@ -166,10 +166,10 @@ def test_bad_instruction_set_variable_is_one_line_and_status_2(tmp_path):
 @pytest.mark.parametrize("sets, message", [
     (["ran.eta0=nan"], "[ran] eta0 = nan: expected a finite number"),
     (["env.dt=inf"], "[env] dt = inf"),
-    (["foo.bar=1"], "unknown section 'foo'"),
+    (["foo.bar=1"], "[foo]: unknown section"),
     (["sweep.ran.eta0=[]"], "expected a non-empty list"),
-    (["sweep.experiment.seeds=[1, 2]"], "sweeps take keys section.field"),
-    (["sweep.ran.nope=[1]"], "unknown key [ran] nope"),
+    (["sweep.experiment.seeds=[1, 2]"], "[sweep] experiment.seeds: not a sweep key"),
+    (["sweep.ran.nope=[1]"], "[ran] nope: unknown key"),
     (["env.dynamics=mjx", "sweep.env.dt=[0.1, 0.5]"], "dt = 0.5 with dynamics = 'mjx'"),
     (["env.dynamics=mjx", "env.cam_height_m=1.3"], "assets/docking.xml fixes it"),
     (['ran.basis="a\\nb"'], "basis = 'a\\nb'"),
@@ -194,6 +194,6 @@ def test_unusable_config_files_exit_2_with_one_line(tmp_path, capsys, kind):
         path.write_text("# only a comment\n" if kind == "comment" else "")
     assert cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
     message = {"empty": "is empty", "comment": "is empty", "directory": "is a directory",
-               "binary": "not valid UTF-8", "newline_key": "unknown section [sec\\ntion\\u2028]"}
+               "binary": "not valid UTF-8", "newline_key": "[sec\\ntion\\u2028]: unknown section"}
     _one_error(capsys.readouterr().err, message[kind])
     assert not (tmp_path / "o").exists()

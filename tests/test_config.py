@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -34,27 +35,27 @@ def test_defaults_are_table_one(tmp_path):
 
 
 def test_unknown_key_suggests(tmp_path):
-    with pytest.raises(C.ConfigError, match=r"unknown key \[ran\] eta_0.*did you mean 'eta0'"):
+    with pytest.raises(C.ConfigError, match=r"\[ran\] eta_0: unknown key; did you mean eta0\?"):
         C.load(write(tmp_path, "[ran]\neta_0 = 0.1\n"))
 
 
 def test_unknown_section(tmp_path):
-    with pytest.raises(C.ConfigError, match=r"unknown section \[rann\].*did you mean 'ran'"):
+    with pytest.raises(C.ConfigError, match=r"\[rann\]: unknown section; did you mean ran\?"):
         C.load(write(tmp_path, "[rann]\neta0 = 0.1\n"))
 
 
 def test_wrong_type(tmp_path):
-    with pytest.raises(C.ConfigError, match=r"\[ran\] capacity = '512': expected int"):
+    with pytest.raises(C.ConfigError, match=r"\[ran\] capacity = '512': expected an integer"):
         C.load(write(tmp_path, "[ran]\ncapacity = '512'\n"))
 
 
 def test_out_of_range_names_field_and_allowed(tmp_path):
-    with pytest.raises(C.ConfigError, match=r"\[qlearning\].*gamma.*allowed: \[0, 1\]"):
+    with pytest.raises(C.ConfigError, match=r"\[qlearning\] gamma = 1.5: out of range; allowed: 0\.\.1$"):
         C.load(write(tmp_path, "[qlearning]\ngamma = 1.5\n"))
 
 
 def test_bad_choice_lists_allowed(tmp_path):
-    with pytest.raises(C.ConfigError, match=r"basis.*allowed: gaussian, quadratic"):
+    with pytest.raises(C.ConfigError, match=r"basis = 'cubic': unknown; allowed: gaussian, quadratic"):
         C.load(write(tmp_path, "[ran]\nbasis = 'cubic'\n"))
 
 
@@ -87,7 +88,7 @@ def test_sweep_cartesian_product(tmp_path):
 def test_sweep_values_are_validated(tmp_path):
     with pytest.raises(C.ConfigError, match="eta0"):
         C.load(write(tmp_path, '[sweep]\n"ran.eta0" = [0.1, -1.0]\n'))
-    with pytest.raises(C.ConfigError, match="sweeps take keys"):
+    with pytest.raises(C.ConfigError, match="not a sweep key"):
         C.load(write(tmp_path, '[sweep]\n"experiment.seeds" = [1, 2]\n'))
 
 
@@ -103,9 +104,9 @@ def test_controller_section_gains_and_errors(tmp_path):
     cfg = C.load(write(tmp_path, "[controller]\nk_alpha = 0.3\n"))
     assert (cfg.controller.k_alpha, cfg.controller.k_beta) == (0.3, 0.35)
     assert cfg.to_dict()["controller"] == {"k_alpha": 0.3, "k_beta": 0.35}
-    with pytest.raises(C.ConfigError, match=r"unknown key \[controller\] k_p.*allowed: k_alpha"):
+    with pytest.raises(C.ConfigError, match=r"\[controller\] k_p: unknown key; did you mean k_alpha"):
         C.load(write(tmp_path, "[controller]\nk_p = 0.3\n"))
-    with pytest.raises(C.ConfigError, match=r"\[controller\] k_beta = 'x': expected float"):
+    with pytest.raises(C.ConfigError, match=r"\[controller\] k_beta = 'x': expected a number"):
         C.load(write(tmp_path, "[controller]\nk_beta = 'x'\n"))
     swept = C.conditions(C.load(write(tmp_path, '[sweep]\n"controller.k_beta" = [0.2, 0.5]\n')))
     assert [c.controller.k_beta for _, c in swept] == [0.2, 0.5]
@@ -149,18 +150,19 @@ def test_non_finite_numbers_are_rejected(tmp_path, text, message):
 
 
 @pytest.mark.parametrize("text, message", [
-    ("[ran]\ncapacity = 4294967296\n", "32-bit integers"),
+    ("[ran]\ncapacity = 4294967296\n", "out of range; allowed: a 32-bit integer"),
     ("[supervised]\noutput_scale = 0.0\n", "output_scale"),
     ('[sweep]\n"ran.eta0" = []\n', "non-empty list"),
     ('[sweep]\n"ran.eta0" = 0.1\n', "non-empty list"),
-    ('[sweep]\n"experiment.seeds" = [1, 2]\n', "sweeps take keys"),
-    ('[sweep]\n"ran." = [1, 2]\n', "sweeps take keys"),
-    ('[sweep]\n"ran.eta_0" = [0.1]\n', r"unknown key \[ran\] eta_0"),
+    ('[sweep]\n"experiment.seeds" = [1, 2]\n', "not a sweep key"),
+    ('[sweep]\n"ran." = [1, 2]\n', "not a sweep key"),
+    ('[sweep]\n"rann.eta0" = [0.1]\n', r"\[sweep\] rann.eta0: unknown section; did you mean ran\?"),
+    ('[sweep]\n"ran.eta_0" = [0.1]\n', r"\[ran\] eta_0: unknown key"),
     ('[sweep]\n"ran.d_min" = [0.9]\n', "exceeds d_max"),  # with the rest of [ran]
     ('[sweep]\n"ran.d_min" = [0.1, 0.5]\n"ran.d_max" = [0.2, 0.6]\n',
      r"\[sweep\] ran.d_min = 0.5, ran.d_max = 0.2: .*exceeds d_max"),  # only together
-    ("sweep = 3\n", r"\[sweep\] must be a table"),
-    ("[[ran]]\neta0 = 0.1\n", r"\[ran\] must be a table"),
+    ("sweep = 3\n", r"sweep = 3: expected a table \(\[sweep\]\)"),
+    ("[[ran]]\neta0 = 0.1\n", r"ran = \[\{'eta0': 0.1\}\]: expected a table"),
 ])
 def test_bad_values_and_sweeps_are_rejected(tmp_path, text, message):
     with pytest.raises(C.ConfigError, match=message):
@@ -168,9 +170,9 @@ def test_bad_values_and_sweeps_are_rejected(tmp_path, text, message):
 
 
 def test_set_into_a_value_that_is_not_a_table(tmp_path):
-    with pytest.raises(C.ConfigError, match=r"\[ran\] must be a table"):
+    with pytest.raises(C.ConfigError, match=r"ran = 3: expected a table"):
         C.load(write(tmp_path, "ran = 3\n"), ["ran.eta0=0.1"])
-    with pytest.raises(C.ConfigError, match="unknown section 'rna'"):
+    with pytest.raises(C.ConfigError, match=r"\[rna\]: unknown section"):
         C.load(write(tmp_path, ""), ["rna.eta0=0.1"])
 
 
@@ -188,7 +190,7 @@ MJX = '[env]\ndynamics = "mjx"\n'
 
 
 @pytest.mark.parametrize("text, message", [
-    (MJX + "dt = 0.3\n", r"dt = 0.3 with dynamics = 'mjx'.*allowed: 0 < dt <= 0.2"),
+    (MJX + "dt = 0.3\n", r"dt = 0.3 with dynamics = 'mjx'.*allowed: \(0, 0.2\]"),
     (MJX + '[sweep]\n"env.dt" = [0.1, 0.25]\n', "dt = 0.25 with dynamics = 'mjx'"),
     ('[env]\ndt = 0.25\n[sweep]\n"env.dynamics" = ["kinematic", "mjx"]\n', "dt = 0.25"),
     (MJX + "cam_height_m = 1.2\n", r"cam_height_m = 1.2 with dynamics = 'mjx'.*allowed: 1.15"),
@@ -230,3 +232,76 @@ def test_mjx_constants_are_the_xmls():
                                ("tilt_servo", "tilt", "tilt_rate_deg_s")):
         slew = model.actuator(servo).forcerange[1] / model.joint(joint).damping[0]
         assert np.rad2deg(slew) == pytest.approx(P.MJX_FIXED[rate], rel=0.005)
+
+
+# ---------------------------------------------------------------------------------------------
+# One voice for every config error (issue 45): "[section] key = value: what is wrong; allowed:
+# ...", one line, no class names, no infinite bounds, through `qran run`.
+
+ONE_VOICE = [
+    ("missing", None, "config file not found: {path}"),
+    ("unknown key", "[experiment]\nseeds_count = 3\n",
+     "[experiment] seeds_count: unknown key; did you mean seeds? "
+     "(all keys: qran run --keys experiment)"),
+    ("unknown section", "[rann]\neta0 = 0.1\n",
+     "[rann]: unknown section; did you mean ran? (all sections: qran run --keys)"),
+    ("wrong type", "[experiment]\nseeds = 'sixty-four'\n",
+     "[experiment] seeds = 'sixty-four': expected an integer"),
+    ("int out of range", "[experiment]\ntrain_episodes = -5\n",
+     "[experiment] train_episodes = -5: out of range; allowed: >= 0"),
+    ("int range", "[qlearning]\npoly_degree = 4\n",
+     "[qlearning] poly_degree = 4: out of range; allowed: 1..3"),
+    ("float out of range", "[qlearning]\ngamma = 1.5\n",
+     "[qlearning] gamma = 1.5: out of range; allowed: 0..1"),
+    ("float half-open", "[env]\ndropout_prob = 1.0\n",
+     "[env] dropout_prob = 1.0: out of range; allowed: [0, 1)"),
+    ("float positive", "[ran]\ntau = 0.0\n", "[ran] tau = 0.0: out of range; allowed: > 0"),
+    ("bad name", '[env]\ndynamics = "mjxx"\n',
+     "[env] dynamics = 'mjxx': unknown; allowed: kinematic, mjx"),
+    ("bad task", '[env]\ntask = "cartpole"\n',
+     "[env] task = 'cartpole': unknown; allowed: docking, gymnax:NAME (a gymnax environment)"),
+    ("broken TOML", "[ran\n",
+     "{path}: not valid TOML: Expected ']' at the end of a table declaration (at line 1, "
+     "column 5)"),
+]
+
+
+@pytest.mark.parametrize("kind, text, message", ONE_VOICE, ids=[c[0] for c in ONE_VOICE])
+def test_config_errors_speak_with_one_voice(tmp_path, capsys, kind, text, message):
+    from qran_jax import cli
+
+    path = tmp_path / "absent.toml" if text is None else write(tmp_path, text)
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"qran: error: {message.format(path=path)}\n"
+    assert "Config." not in err and "Params." not in err and "inf" not in err
+    assert len(err) < 200 and not (tmp_path / "o").exists()
+
+
+def test_unknown_keys_name_at_most_three_close_ones():
+    with pytest.raises(C.ConfigError) as err:
+        C.from_dict({"ran": {"center_": 0.1}})  # four keys start so
+    assert str(err.value) == ("[ran] center_: unknown key; did you mean center_step, center_clip "
+                              "or center_update? (all keys: qran run --keys ran)")
+    with pytest.raises(C.ConfigError) as err:
+        C.from_dict({"experiment": {"zzzqqq": 1}})
+    assert str(err.value) == "[experiment] zzzqqq: unknown key (all keys: qran run --keys experiment)"
+
+
+def test_run_keys_lists_sections_and_keys(capsys):
+    from qran_jax import cli
+
+    assert cli.main(["run", "--keys"]) == 0
+    assert capsys.readouterr().out.split() == [*C.SECTIONS, "sweep"]
+    assert cli.main(["run", "--keys", "experiment"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    fields = [f.name for f in dataclasses.fields(C.ExperimentConfig)]
+    assert [line.partition(" = ")[0] for line in lines] == fields
+    assert "seeds = 64" in lines and 'controllers = ["linear", "qran"]' in lines
+    assert cli.main(["run", "--keys", "supervised_ran"]) == 0
+    assert "input_dim = 2" in capsys.readouterr().out.splitlines()  # the section's own default
+    assert cli.main(["run", "--keys", "env"]) == 0
+    assert capsys.readouterr().out.startswith('profile = "plain"\ntask = "docking"\n')
+    assert cli.main(["run", "--keys", "experimnt"]) == 2
+    assert capsys.readouterr().err == ("qran: error: [experimnt]: unknown section; did you mean "
+                                       "experiment? (all sections: qran run --keys)\n")

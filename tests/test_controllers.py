@@ -26,7 +26,7 @@ def test_linear_controller_gains_are_traced_under_jit_and_vmap():
 
 
 def test_controller_params_validation():
-    with pytest.raises(ValueError, match="ControllerParams.k_alpha"):
+    with pytest.raises(ValueError, match="^k_alpha = nan: not a finite number"):
         ControllerParams(k_alpha=float("nan"))
 
 

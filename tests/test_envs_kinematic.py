@@ -231,20 +231,21 @@ def test_learner_input_normalizes_by_the_failure_bounds():
 # --- validation ------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("kwargs, field", [
-    (dict(dt=-0.1), "EnvParams.dt"),
-    (dict(tilt_range_deg=(80.0, 20.0)), "EnvParams.tilt_range_deg"),
-    (dict(dynamics="foo"), "EnvParams.dynamics"),
-    (dict(sensing="sonar"), "EnvParams.sensing"),
-    (dict(dropout_prob=1.0), "EnvParams.dropout_prob"),
-    (dict(t_max=0), "EnvParams.t_max"),
-    (dict(t_max=10.5), "EnvParams.t_max"),
-    (dict(n_stripe=1), "EnvParams.n_stripe"),
-    (dict(pixel_noise_px=float("nan")), "EnvParams.pixel_noise_px"),
-    (dict(pan_range_deg=(-90.0,)), "EnvParams.pan_range_deg"),
+    (dict(dt=-0.1), "dt = -0.1: out of range; allowed: > 0"),
+    (dict(tilt_range_deg=(80.0, 20.0)), "tilt_range_deg = [80.0, 20.0]: inverted"),
+    (dict(dynamics="foo"), "dynamics = 'foo': unknown"),
+    (dict(sensing="sonar"), "sensing = 'sonar': unknown"),
+    (dict(dropout_prob=1.0), "dropout_prob = 1.0: out of range; allowed: [0, 1)"),
+    (dict(t_max=0), "t_max = 0: out of range; allowed: >= 1"),
+    (dict(t_max=10.5), "t_max = 10.5: expected an integer"),
+    (dict(n_stripe=1), "n_stripe = 1: out of range; allowed: >= 2"),
+    (dict(pixel_noise_px=float("nan")), "pixel_noise_px = nan: not a finite number"),
+    (dict(pan_range_deg=(-90.0,)), "pan_range_deg = [-90.0]: expected a pair"),
 ])
 def test_bad_params_raise_a_clear_error(kwargs, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError) as err:
         EnvParams(**kwargs)
+    assert str(err.value).startswith(field) and "EnvParams" not in str(err.value)
 
 
 def test_unknown_dynamics_error_names_the_choices():

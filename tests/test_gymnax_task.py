@@ -86,24 +86,25 @@ def test_env_params_are_set_and_swept_like_any_section():
 
 
 @pytest.mark.parametrize("raw, message", [
-    ({"env": {"task": "gymnax:CartPole-v9"}}, "no such gymnax environment; allowed: gymnax:"),
+    ({"env": {"task": "gymnax:CartPole-v9"}}, "task = 'gymnax:CartPole-v9': unknown; allowed: gymnax:"),
     ({"env": {"task": "gymnax:Pendulum-v1"}}, "continuous"),
     ({"env": {"task": "gymnax:Breakout-MinAtar"}}, "allowed: a flat vector of 1 to 8"),
     ({"env": {"task": "gymnax:CartPole-v1", "gravityy": 1.0}},
-     "unknown key [env] gravityy (did you mean 'gravity'?)"),
-    ({"env": {"task": "gymnax:CartPole-v1", "profile": "paper"}}, "unknown key [env] profile"),
+     "[env] gravityy: unknown key; did you mean gravity? (all keys: qran run --keys env "
+     "--set env.task=gymnax:CartPole-v1)"),
+    ({"env": {"task": "gymnax:CartPole-v1", "profile": "paper"}}, "[env] profile: unknown key"),
     ({"env": {"task": "gymnax:CartPole-v1"}, "qlearning": {"prior": "linear"}},
-     "prior = 'linear' is not a prior of task 'gymnax:CartPole-v1'; allowed: none"),
+     "prior = 'linear': not a prior of task 'gymnax:CartPole-v1'; allowed: none"),
     ({"env": {"task": "gymnax:CartPole-v1"}, "experiment": {"controllers": ["linear", "qran"]}},
-     "'linear' is not a controller of task 'gymnax:CartPole-v1'; allowed: qran"),
+     "controllers = 'linear': not a controller of task 'gymnax:CartPole-v1'; allowed: qran"),
     ({"env": {"task": "gymnax:CartPole-v1"}, "qlearning": {"state": "alpha_beta"}},
      "allowed: observation"),
     ({"env": {"task": "gymnax:CartPole-v1"}, "qlearning": {"actions": [0, 2]}},
      "actions are the indices 0 to 1"),
     ({"env": {"task": "gymnax:CartPole-v1", "obs_low": [0, 0], "obs_high": [1, 1]}},
-     "obs_low and obs_high need 4 values each"),
+     "expected 4 values each"),
     ({"env": {"task": "gymnax:CartPole-v1"}, "sweep": {"env.task": ["docking"]}},
-     "tasks are not swept"),
+     "env.task: not swept"),
     ({"env": {"task": "docking"}, "qlearning": {"state": "observation"}},
      "allowed: alpha_beta, alpha_beta_p"),
 ])

@@ -138,8 +138,33 @@ def test_health_lines_name_the_flags():
                {"condition": 1, "train": {"health_return_bounds": [-0.399, 1.0],
                                           "health_centres_outside_flagged_fraction": 0.0}}]
     lines = results.health_lines(summary)
-    assert lines == ["health, cond 0 (returns in [-0.399, 1.000]), seeds flagged: "
-                     "centres outside the box 75%"]
+    assert lines == ["health: condition 0: some of the learner's neurons are centred "
+                     "outside the input box on 75 % of the seeds (returns lie in [-0.399, "
+                     "1.000]). For the faithful Q-RAN this is its known failure (README, 'The "
+                     "result'); what each flag means: docs/outputs.md, 'health'."]
+    one = [{"condition": 0, "train": {"health_return_bounds": [-0.399, 1.0],
+                                      "health_q_outside_flagged_fraction": 1.0,
+                                      "health_max_abs_q_flagged_fraction": 1.0}}]
+    assert results.health_lines(one)[0].startswith(
+        "health: the learner's Q-values left the range a discounted return can reach on every "
+        "seed; the learner's largest |Q| lies beyond that range on every seed (returns lie in "
+        "[-0.399, 1.000]).")
+
+
+def test_console_table_ends_with_a_plain_line_per_controller():
+    ev = {"linear": {"success_rate": 1.0, "success_ci95": [1.0, 1.0], "episodes": 640,
+                     "successes": 640, "steps_mean": 496.6, "steps_ci95": [496.2, 497.1]},
+          "qran": {"success_rate": 0.0, "success_ci95": [0.0, 0.0], "episodes": 640,
+                   "successes": 0, "steps_mean": float("nan"), "steps_ci95": [None, None]}}
+    summary = [{"condition": 0, "labels": {}, "eval": ev,
+                "train": {"final_neurons_mean": 34.2, "health_return_bounds": [-0.399, 1.0],
+                          "health_q_outside_flagged_fraction": 1.0}}]
+    text = results.console_table(summary).splitlines()
+    assert "496.6 [496.2, 497.1]" in text[2]  # the mean and its interval, one decimal each
+    assert text[-3:-1] == ["linear: reached the goal in 1.000 [1.000, 1.000] of its 640 "
+                           "evaluation episodes, in 496.6 [496.2, 497.1] steps",
+                           "qran: reached the goal in none of its 640 evaluation episodes"]
+    assert text[-1].startswith("health: the learner's Q-values left the range")
 
 
 def test_engine_writes_health_arrays_and_counts_failures():

@@ -43,7 +43,7 @@ def test_explicit_env_keys_override_the_profile(tmp_path):
 def test_profiles_are_not_swept(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text('[sweep]\n"env.profile" = ["plain", "paper"]\n')
-    with pytest.raises(C.ConfigError, match="profiles are not swept"):
+    with pytest.raises(C.ConfigError, match=r"\[sweep\] env.profile: not swept"):
         C.load(path)
 
 

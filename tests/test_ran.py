@@ -443,7 +443,7 @@ def test_replace_smallest_overwrites_smallest_weight():
     ],
 )
 def test_invalid_config_names_field(field, value):
-    with pytest.raises(ValueError, match=rf"RANConfig\.{field}\b"):
+    with pytest.raises(ValueError, match=rf"^{field} = "):
         RANConfig(**{field: value})
 
 

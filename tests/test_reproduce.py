@@ -106,7 +106,7 @@ def test_claims_share_the_conditions_they_have_in_common():
     (["--only", "online-2m,nope"], "unknown claim 'nope'; allowed: online-2m, no-bootstrap"),
     (["--profile", "nope"], "--profile 'nope' is not a simulation profile; allowed: plain"),
     (["--seeds", "0"], "--seeds 0: must be at least 1"),
-    (["--set", "ran.eta_0=1"], "unknown key [ran] eta_0"),
+    (["--set", "ran.eta_0=1"], "[ran] eta_0: unknown key"),
     (["--report-only"], "--report-only:"),
     (["--line-trajectories", "-1"], "--line-trajectories -1: must be at least 0"),
     (["--headroom-poses", "-2"], "--headroom-poses -2: must be at least 0"),
@@ -211,9 +211,18 @@ def test_report_only_redraws_the_same_tables(tiny, monkeypatch):
     def tables(text):  # everything but the wall-time line of the invocation
         return [ln for ln in text.splitlines() if not ln.startswith("- wall time:")]
 
-    assert tables(after) == tables(before)
+    def body(text):  # everything before the provenance
+        return text.split("## Provenance")[0]
+
+    assert body(after) == body(before)
     assert strips and all(p.is_file() for p in strips)  # redrawn
     assert not [p for p in (tiny / "figures").iterdir() if p.name.startswith(".")]
+    # the provenance names the invocation that made the runs, then this pass
+    made, here = after.split("## Provenance")[1].split("This report-only pass:")
+    first = json.loads((tiny / "report.json").read_text())["provenance"]
+    assert first["report_only"] and first["runs_made_by"]["parts"]  # the earlier one's parts
+    assert "The invocation that made the runs:" in made and "before this report: claims" in made
+    assert tables(before.split("## Provenance")[1])[-3:] == tables(here)[-3:]  # the runs' rows
 
 
 def test_a_run_without_saved_nets_gets_a_note_not_training(tiny, tmp_path, monkeypatch):
@@ -332,6 +341,18 @@ def test_a_strip_whose_replay_differs_says_so(tiny, tmp_path, monkeypatch):
         else:
             assert not s.path and "not drawn, the replay with the saved networks ends otherwise" \
                 in s.text and "(run: " in s.text
+    # the figure the run's own invocation drew of that episode stays, said to be its
+    qran = next(s for s in strips if s.controller == "qran" and s.episode)
+    path = f"figures/online-2m-strip-qran-{qran.outcome}.png"
+    (tmp_path / path).write_bytes(b"png of the device that made the run")
+    kept = {path: (qran.episode, "seed 0, pose 0, goal at step 9")}
+    again, _ = reproduce.make_strips(results.load_run(run), tmp_path / "figures", kept)
+    same = next(s for s in again if s.controller == "qran" and s.episode)
+    assert same.path == path and same.text == "seed 0, pose 0, goal at step 9"
+    assert same.note.startswith("drawn on ") and "ends otherwise" in same.note
+    other = {path: ((9, 9, 9), "another episode")}  # not the same episode: not kept
+    again, _ = reproduce.make_strips(results.load_run(run), tmp_path / "figures", other)
+    assert not next(s for s in again if s.controller == "qran" and s.episode).path
 
 
 def test_keep_leaves_a_claim_of_the_same_config_and_reruns_a_changed_one(tiny, tmp_path, capsys):
@@ -348,3 +369,25 @@ def test_keep_leaves_a_claim_of_the_same_config_and_reruns_a_changed_one(tiny, t
     assert "kept" not in capsys.readouterr().err
     assert json.loads((run / "config.json").read_text())["ran"]["eta0"] == 0.2
     assert (run / "metrics.npz").read_bytes() != before
+
+
+def test_a_report_names_its_output_as_a_reader_would(tmp_path, monkeypatch):
+    """No host path in a report: inside the repository relative to it, elsewhere its name."""
+    repo = reproduce.provenance_mod.PACKAGE_DIR.parent
+    assert reproduce.output_name(repo / "reports" / "paper") == "reports/paper"
+    monkeypatch.chdir(tmp_path)
+    assert reproduce.output_name(tmp_path / "runs" / "x") == "runs/x"  # the working directory
+    assert reproduce.output_name(Path("/somewhere/else/cpu-64")) == "cpu-64"
+
+
+def test_earlier_report_of_a_directory_without_one(tmp_path):
+    assert reproduce.earlier_report(tmp_path) == (None, {})
+    (tmp_path / "report.json").write_text("{not json")
+    assert reproduce.earlier_report(tmp_path) == (None, {})
+    made = {"source": {"commit": "abc", "checkout": True}, "parts": {}}
+    doc = {"provenance": {"report_only": True, "runs_made_by": made}, "claims": [
+        {"strips": [{"path": "figures/r-strip-qran-success.png", "episode": [0, 1, 2],
+                     "text": "seed 1, pose 2, goal at step 9"}, {"path": "", "episode": None}]}]}
+    (tmp_path / "report.json").write_text(json.dumps(doc))
+    assert reproduce.earlier_report(tmp_path) == (made, {
+        "figures/r-strip-qran-success.png": ((0, 1, 2), "seed 1, pose 2, goal at step 9")})

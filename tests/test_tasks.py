@@ -21,7 +21,7 @@ from qran_jax.tasks.docking import task as docking_task
 
 def test_registry_names_the_tasks_and_refuses_others():
     assert tasks.get("docking") is docking_task.TASK
-    with pytest.raises(ValueError, match="unknown task 'cartpole'; allowed: docking"):
+    with pytest.raises(ValueError, match="task = 'cartpole': unknown; allowed: docking"):
         tasks.get("cartpole")
     with pytest.raises(ValueError, match="allowed: docking"):
         docking.EnvParams(task="cartpole")

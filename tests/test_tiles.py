@@ -345,20 +345,20 @@ def test_outside_box_is_clipped():
 
 
 @pytest.mark.parametrize("kwargs, field, allowed", [
-    ({"dim": 2, "n_tilings": 0}, "n_tilings", "[1, "),
-    ({"dim": 2, "tiles_per_dim": 0}, "tiles_per_dim", "[1, "),
-    ({"dim": 2, "hash_size": -1}, "hash_size", "[0, "),
-    ({"dim": 0}, "dim", "[1, 8]"),
-    ({"dim": 9}, "dim", "[1, 8]"),
+    ({"dim": 2, "n_tilings": 0}, "n_tilings", "1.."),
+    ({"dim": 2, "tiles_per_dim": 0}, "tiles_per_dim", "1.."),
+    ({"dim": 2, "hash_size": -1}, "hash_size", "0.."),
+    ({"dim": 0}, "dim", "1..8"),
+    ({"dim": 9}, "dim", "1..8"),
 ])
 def test_bad_static_value_raises(kwargs, field, allowed):
-    with pytest.raises(ValueError, match=rf"TileConfig\.{field} = -?\d+ is out of range") as exc:
+    with pytest.raises(ValueError, match=rf"^{field} = -?\d+: out of range") as exc:
         TileConfig(**kwargs)
     assert f"allowed: {allowed}" in str(exc.value)
 
 
 def test_non_int_and_oversized_dense_raise():
-    with pytest.raises(ValueError, match=r"TileConfig\.n_tilings = 8\.0 must be an integer"):
+    with pytest.raises(ValueError, match=r"^n_tilings = 8\.0: expected an integer"):
         TileConfig(dim=2, n_tilings=8.0)
     with pytest.raises(ValueError, match=r"hash_size"):
         TileConfig(dim=8, tiles_per_dim=20)

@@ -281,7 +281,7 @@ def test_double_q_and_advantage_learning_run_through_the_engine():
 
 
 def test_the_fallback_needs_a_prior():
-    with pytest.raises(C.ConfigError, match="'qran_fallback' falls back on the prior"):
+    with pytest.raises(C.ConfigError, match="controllers = 'qran_fallback': falls back on the prior"):
         C.load(ROOT / "configs" / "quickstart.toml",
                ["qlearning.prior='none'", "experiment.controllers=['qran_fallback']"])
 

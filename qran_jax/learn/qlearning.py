@@ -134,7 +134,8 @@ class QConfig:
         own = "QConfig"
         if len(self.actions) < 2 or len(set(self.actions)) != len(self.actions):
             raise ValueError(
-                f"QConfig.actions = {self.actions!r}: need at least two distinct velocities (deg/s)"
+                f"actions = {list(self.actions)!r}: fewer than two distinct actions; allowed: "
+                "two or more distinct velocities (deg/s)"
             )
         for a in self.actions:
             check_range(own, "actions", a, -180.0, 180.0)

@@ -140,7 +140,7 @@ class RANConfig:
         if (isinstance(self.d_min, int | float) and isinstance(self.d_max, int | float)
                 and self.d_min > self.d_max):
             raise ValueError(
-                f"RANConfig.d_min = {self.d_min} exceeds d_max = {self.d_max}; need d_min <= d_max"
+                f"d_min = {self.d_min!r}: exceeds d_max = {self.d_max!r}; allowed: d_min <= d_max"
             )
 
 

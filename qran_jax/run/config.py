@@ -5,8 +5,9 @@ section (``[experiment]``, ``[env]``, ``[ran]``, ``[qlearning]``, ``[controller]
 ``[supervised]``, ``[supervised_ran]``) and an optional ``[sweep]`` table whose
 keys are ``"section.field"`` and whose values are lists: the experiment runs the cartesian product.
 Every key is checked: unknown keys, wrong types, out-of-range and non-finite values raise
-``ConfigError`` with one line naming the key and what is allowed; every swept value is checked on
-top of the rest of its section.
+``ConfigError`` with one line in one voice, ``[section] key = value: what is wrong; allowed: ...``
+(an unknown key or section names at most three close ones and ``qran run --keys``, which lists
+them all: ``keys``); every swept value is checked on top of the rest of its section.
 
 ``[env] task`` names the task (``qran_jax.tasks.get``; "docking" by default): its ``Task``
 gives the ``[env]`` section's class, fills the table in (the docking task's profile), sets its
@@ -30,7 +31,7 @@ from typing import Any
 import jax
 
 from qran_jax import tasks
-from qran_jax.base.validate import check_choice, check_int, check_range
+from qran_jax.base.validate import check_choice, check_int, check_range, show
 from qran_jax.learn import qlearning, ran
 from qran_jax.tasks import protocol
 from qran_jax.tasks.docking import EnvParams
@@ -99,7 +100,7 @@ class ExperimentConfig:
         check_int(own, "trajectory_seeds", self.trajectory_seeds, 0)
         check_int(own, "start_capacity", self.start_capacity, 0)
         if not self.controllers:
-            raise ValueError(f"{own}.controllers is empty; allowed: {', '.join(CONTROLLERS)}")
+            raise ValueError(f"controllers = []: empty; allowed: {', '.join(CONTROLLERS)}")
         for name in self.controllers:
             check_choice(own, "controllers", name, CONTROLLERS)
 
@@ -185,17 +186,33 @@ class Config:
         return out
 
 
-def _suggest(key: str, allowed: Sequence[str]) -> str:
-    close = difflib.get_close_matches(key, allowed, n=1)
-    return f" (did you mean '{close[0]}'?)" if close else ""
+_show = show  # repr(value), shortened (base.validate.show)
+# What a wrong type is expected to be, by type hint.
+EXPECTED = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
 
 
-def _show(value: Any, limit: int = 60) -> str:
-    """``repr(value)``, shortened to ``limit`` characters (a value may be a huge list)."""
-    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**limit:
-        return "a huge integer"  # repr of an int over 4300 digits raises
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 5] + " ...]"
+def _or(names: Sequence[str]) -> str:
+    """``a``, ``a or b``, ``a, b or c``."""
+    return " or ".join(filter(None, (", ".join(names[:-1]), names[-1])))
+
+
+def _name(key: str, limit: int = 40) -> str:
+    """A key or section name as written, shortened to ``limit`` characters."""
+    return key if len(key) <= limit else key[: limit - 3] + "..."
+
+
+def unknown(what: str, where: str, key: str, allowed: Sequence[str], listing: str) -> str:
+    """The message of an unknown key or section: at most three close names and where the whole
+    list is, e.g. ``[experiment] seeds_count: unknown key; did you mean seeds? (all keys: qran
+    run --keys experiment)``."""
+    close = difflib.get_close_matches(key, list(allowed), n=3)
+    hint = f"; did you mean {_or(close)}?" if close else ""
+    return f"{where}: unknown {what}{hint} (all {what}s: {listing})"
+
+
+def _unknown_section(section: str) -> str:
+    return unknown("section", f"[{_name(section)}]", section, [*SECTIONS, "sweep"],
+                   "qran run --keys")
 
 
 def _finite(where: str, value: int | float) -> float:
@@ -221,14 +238,14 @@ def _coerce(where: str, value: Any, hint: Any) -> Any:
         return tuple(_coerce(where, v, item) for v in value)
     is_int = isinstance(value, int) and not isinstance(value, bool)
     if hint is int and is_int and not INT_RANGE[0] <= value <= INT_RANGE[1]:
-        raise ConfigError(f"{where} = {_show(value)} is out of range; allowed: 32-bit integers")
+        raise ConfigError(f"{where} = {_show(value)}: out of range; allowed: a 32-bit integer")
     if hint is float and (is_int or isinstance(value, float)):
         return _finite(where, value)
     if (hint is bool and isinstance(value, bool)) or (hint is int and is_int):
         return value
     if hint is str and isinstance(value, str):
         return value
-    name = getattr(hint, "__name__", str(hint))
+    name = EXPECTED.get(hint, getattr(hint, "__name__", str(hint)))
     raise ConfigError(f"{where} = {_show(value)}: expected {name}")
 
 
@@ -241,9 +258,12 @@ def build_section(section: str, table: Mapping[str, Any], cls: type | None = Non
     kwargs = dict(SECTION_DEFAULTS.get(section, {}))
     for key, value in table.items():
         if key not in hints:
-            raise ConfigError(
-                f"unknown key [{section}] {key}{_suggest(key, allowed)}; allowed: {', '.join(allowed)}"
-            )
+            task = table.get("task", "docking") if section == "env" else "docking"
+            listing = f"qran run --keys {section}" + (
+                f" --set env.task={_name(str(task))}" if task != "docking" else "")
+            raise ConfigError(unknown("key", f"[{section}] {_name(key)}", key,
+                                      [*allowed, *(("profile",) if task == "docking" else ())],
+                                      listing))
         kwargs[key] = _coerce(f"[{section}] {key}", value, hints[key])
     try:
         return cls(**kwargs)
@@ -268,13 +288,11 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
         if not sep or not dot or not key:
             raise ConfigError(f"--set {item!r}: expected section.key=value")
         if section not in SECTIONS and section != "sweep":
-            raise ConfigError(
-                f"--set {item!r}: unknown section '{section}'{_suggest(section, list(SECTIONS))}; "
-                f"allowed: {', '.join(SECTIONS)}, sweep"
-            )
+            raise ConfigError(_unknown_section(section))
         table = raw.setdefault(section, {})
         if not isinstance(table, dict):
-            raise ConfigError(f"[{section}] must be a table (it is set by --set {item!r})")
+            raise ConfigError(f"{section} = {_show(table)}: expected a table ([{section}]) "
+                              f"for --set {item!r}")
         table[key] = _parse_value(text.strip())
     return raw
 
@@ -283,11 +301,11 @@ def task_of_table(table: Mapping[str, Any]) -> protocol.Task:
     """The task an ``[env]`` table names (``task``, "docking" if absent), or ConfigError."""
     name = table.get("task", "docking")
     if not isinstance(name, str):
-        raise ConfigError(f"[env] task = {_show(name)}: expected str")
+        raise ConfigError(f"[env] task = {_show(name)}: expected a string")
     try:
         return tasks.get(name)
     except ValueError as err:
-        raise ConfigError(f"[env] task: {err}" if "[env]" not in str(err) else str(err)) from None
+        raise ConfigError(f"[env] {err}" if "[env]" not in str(err) else str(err)) from None
 
 
 def _with_task(raw: Mapping[str, Any]) -> tuple[dict[str, Any], protocol.Task, str]:
@@ -312,19 +330,20 @@ def check_task(config: Config) -> None:
     task = tasks.get(config.env.task)
     q, named = config.qlearning, f"task {config.env.task!r}"
     if q.prior not in (*task.priors, "none"):
-        raise ConfigError(f"[qlearning] prior = {q.prior!r} is not a prior of {named}; "
+        raise ConfigError(f"[qlearning] prior = {q.prior!r}: not a prior of {named}; "
                           f"allowed: {', '.join((*task.priors, 'none'))}")
     allowed = (*task.priors, *(p + DISCRETE for p in task.priors), "qran",
                *((FALLBACK,) if task.priors else ()))
     if FALLBACK in config.experiment.controllers and q.prior == "none":
-        raise ConfigError(f"[experiment] controllers: {FALLBACK!r} falls back on the prior; "
-                          f"allowed with qlearning.prior = {', '.join(task.priors)}")
+        raise ConfigError(f"[experiment] controllers = {FALLBACK!r}: falls back on the prior, "
+                          "and qlearning.prior = 'none'; allowed with qlearning.prior = "
+                          f"{_or([repr(p) for p in task.priors])}")
     for name in config.experiment.controllers:
         if name not in allowed:
-            raise ConfigError(f"[experiment] controllers: {name!r} is not a controller of "
+            raise ConfigError(f"[experiment] controllers = {name!r}: not a controller of "
                               f"{named}; allowed: {', '.join(allowed)}")
     if q.state not in task.states:
-        raise ConfigError(f"[qlearning] state = {q.state!r} is not a state of {named}; "
+        raise ConfigError(f"[qlearning] state = {q.state!r}: not a state of {named}; "
                           f"allowed: {', '.join(task.states)}")
     try:
         task.check_actions(q.actions, config.env)
@@ -338,18 +357,20 @@ def _check_sweep(table: Mapping[str, Any], parts: Mapping[str, Any]
     axes = []
     for key, values in table.items():
         if key == "env.profile":
-            raise ConfigError("[sweep] 'env.profile': profiles are not swept (the [env] keys "
-                              "would override them); run each with --set env.profile=NAME")
+            raise ConfigError("[sweep] env.profile: not swept (the [env] keys would override the "
+                              "profile); run each with --set env.profile=NAME")
         if key == "env.task":
-            raise ConfigError("[sweep] 'env.task': tasks are not swept (each has its own [env] "
+            raise ConfigError("[sweep] env.task: not swept (each task has its own [env] "
                               "section); run each with --set env.task=NAME")
         section, _, field = key.partition(".")
+        if section not in SECTIONS and section != "sweep" and field:
+            raise ConfigError(unknown("section", f"[sweep] {_name(key)}", section,
+                                      SWEEPABLE, "qran run --keys"))
         if section not in SWEEPABLE or not field:
-            raise ConfigError(
-                f"[sweep] {key!r}: sweeps take keys section.field with section in {', '.join(SWEEPABLE)}"
-            )
+            raise ConfigError(f"[sweep] {_name(key)}: not a sweep key; allowed: section.key with "
+                              f"section one of {', '.join(SWEEPABLE)}")
         if not isinstance(values, list) or not values:
-            raise ConfigError(f"[sweep] {key!r} = {_show(values)}: expected a non-empty list of values")
+            raise ConfigError(f"[sweep] {_name(key)} = {_show(values)}: expected a non-empty list")
         base = dataclasses.asdict(parts[section])
         for value in values:  # each value must be valid with the rest of its section
             build_section(section, {**base, field: value}, type(parts[section]))
@@ -364,12 +385,10 @@ def _check_tables(raw: Mapping[str, Any]) -> None:
         raise ConfigError(f"a config is a table of sections, not {type(raw).__name__}")
     for section in raw:
         if section not in SECTIONS and section not in ("sweep", *IGNORED_TABLES):
-            raise ConfigError(
-                f"unknown section [{section}]{_suggest(section, list(SECTIONS))}; "
-                f"allowed: {', '.join(SECTIONS)}, sweep"
-            )
+            raise ConfigError(_unknown_section(section))
         if not isinstance(raw[section], dict):
-            raise ConfigError(f"[{section}] must be a table")
+            raise ConfigError(f"{_name(section)} = {_show(raw[section])}: expected a table "
+                              f"([{_name(section)}])")
 
 
 def from_dict(raw: Mapping[str, Any]) -> Config:
@@ -430,6 +449,23 @@ def load(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     raw = read(path)
     _check_tables(raw)
     return from_dict(apply_overrides(raw, overrides))
+
+
+def keys(section: str | None = None, path: str | Path | None = None,
+         overrides: Sequence[str] = ()) -> list[str]:
+    """What ``qran run [CONFIG] --keys [SECTION]`` prints: the sections, or ``section``'s keys
+    as ``key = value`` lines (TOML), with the defaults or, given ``path`` and ``overrides``,
+    that config's values (``--set env.task=NAME`` lists another task's ``[env]`` keys)."""
+    if section is None:
+        return [*SECTIONS, "sweep"]
+    if section not in SECTIONS and section != "sweep":
+        raise ConfigError(_unknown_section(section))
+    raw = read(path) if path is not None else {}
+    _check_tables(raw)
+    config = from_dict(apply_overrides(raw, overrides))
+    if section == "sweep":
+        return [f'"{name}.KEY" = [VALUE, ...]' for name in SWEEPABLE]
+    return [f"{key} = {json.dumps(value)}" for key, value in config.to_dict()[section].items()]
 
 
 def conditions(config: Config) -> list[tuple[dict[str, Any], Config]]:

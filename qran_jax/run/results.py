@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from qran_jax.base import stats
+from qran_jax.base.numfmt import bracket, number, value_ci
 from qran_jax.run import cpu_target
 from qran_jax.run.atomic import atomic_dir
 from qran_jax.run.engine import Results
@@ -90,8 +91,6 @@ def _probe_summary(probe: dict[str, np.ndarray], c: int) -> dict[str, Any]:
 HEALTH_MEANS = ("q_outside_grid", "max_abs_q", "q_outside_train", "max_abs_q_train", "failures",
                 "failure_insertions")
 HEALTH_FLAGS = ("centres_outside", "q_outside", "max_abs_q", "no_failure_insertion")
-_FLAG_WORDS = {"centres_outside": "centres outside the box", "q_outside": "Q outside the range",
-               "max_abs_q": "max |Q| beyond it", "no_failure_insertion": "no insertion at failures"}
 
 
 def _health_summary(probe: dict[str, np.ndarray], c: int) -> dict[str, Any]:
@@ -239,43 +238,76 @@ def _probe_arrays(probe: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
+def _share(fraction: float) -> str:
+    return "every seed" if fraction >= 1.0 else f"{100 * fraction:.0f} % of the seeds"
+
+
+# What each health flag says of the learner's net, in a sentence (docs/outputs.md, "health").
+_FLAG_SENTENCES = {
+    "q_outside": "the learner's Q-values left the range a discounted return can reach",
+    "max_abs_q": "the learner's largest |Q| lies beyond that range",
+    "centres_outside": "some of the learner's neurons are centred outside the input box",
+    "no_failure_insertion": "the learner met failures and inserted no neuron at any",
+}
+
+
 def health_lines(summary: list[dict[str, Any]]) -> list[str]:
-    """One line per condition with flagged seeds: which health flag, on what share of seeds."""
+    """One sentence per condition with flagged seeds: what each flag says of the learner, on
+    what share of the seeds, and where the flags are explained."""
     lines = []
     for cond in summary:
         train = cond["train"]
-        flagged = [f"{_FLAG_WORDS[name]} {100 * train[key]:.0f}%" for name in HEALTH_FLAGS
+        flagged = [f"{_FLAG_SENTENCES[name]} on {_share(train[key])}" for name in HEALTH_FLAGS
                    if (train.get(key := f"health_{name}_flagged_fraction") or 0.0) > 0]
         if flagged:
-            lo, hi = train["health_return_bounds"]
-            lines.append(f"health, cond {cond['condition']} (returns in [{_fmt(lo, '.3f')}, "
-                         f"{_fmt(hi, '.3f')}]), seeds flagged: {', '.join(flagged)}")
+            where = f"condition {cond['condition']}: " if len(summary) > 1 else ""
+            lines.append(
+                f"health: {where}{'; '.join(flagged)} (returns lie in "
+                f"{bracket(train['health_return_bounds'], 3)}). For the faithful Q-RAN this is "
+                "its known failure (README, 'The result'); what each flag means: "
+                "docs/outputs.md, 'health'.")
     return lines
 
 
-def _fmt(x: float, spec: str = ".2f") -> str:
-    return "-" if x is None or not np.isfinite(x) else format(x, spec)
+def verdict_lines(summary: list[dict[str, Any]]) -> list[str]:
+    """One plain line per controller (and condition, for a sweep of a few): how often it
+    docked, in how many steps, with 95% intervals."""
+    if len(summary) > 3:
+        return [f"{len(summary)} conditions: each controller's success and steps in the table "
+                "above (summary.json has them all)"]
+    lines = []
+    for cond in summary:
+        where = f"condition {cond['condition']}, " if len(summary) > 1 else ""
+        for name, ev in cond["eval"].items():
+            n, k = ev["episodes"], ev.get("successes", 0)
+            if not k:
+                lines.append(f"{where}{name}: reached the goal in none of its {n} evaluation "
+                             "episodes")
+                continue
+            lines.append(f"{where}{name}: reached the goal in "
+                         f"{value_ci(ev['success_rate'], ev['success_ci95'])} of its {n} "
+                         f"evaluation episodes, in {value_ci(ev['steps_mean'], ev['steps_ci95'], 1)}"
+                         " steps")
+    return lines
 
 
 def console_table(summary: list[dict[str, Any]]) -> str:
-    """A short fixed-width table: one row per condition and controller."""
-    head = (f"{'cond':>4}  {'controller':<10} {'success':>8} {'95% CI':>15} {'steps':>7} "
-            f"{'95% CI':>15} {'neurons':>8}  labels")
+    """A short fixed-width table (one row per condition and controller), then a plain line
+    per controller and a sentence per condition whose health flags are raised."""
+    head = (f"{'cond':>4}  {'controller':<14} {'success [95% CI]':>22} {'steps [95% CI]':>22} "
+            f"{'neurons':>8}  labels")
     lines = [head, "-" * len(head)]
     for cond in summary:
         neurons = cond["train"].get("final_neurons_mean")
         for name, ev in cond["eval"].items():
-            lo, hi = ev["success_ci95"]
-            slo, shi = ev["steps_ci95"]
             lines.append(
-                f"{cond['condition']:>4}  {name:<10} {_fmt(ev['success_rate'], '.3f'):>8} "
-                f"{'[' + _fmt(lo, '.3f') + ', ' + _fmt(hi, '.3f') + ']':>15} "
-                f"{_fmt(ev['steps_mean'], '.1f'):>7} "
-                f"{'[' + _fmt(slo, '.0f') + ', ' + _fmt(shi, '.0f') + ']':>15} "
-                f"{_fmt(neurons if name == 'qran' else None, '.1f'):>8}  "
+                f"{cond['condition']:>4}  {name:<14} "
+                f"{value_ci(ev['success_rate'], ev['success_ci95']):>22} "
+                f"{value_ci(ev['steps_mean'], ev['steps_ci95'], 1):>22} "
+                f"{number(neurons if name == 'qran' else None, 1):>8}  "
                 f"{json.dumps(cond['labels']) if cond['labels'] else ''}"
             )
-    return "\n".join(lines + health_lines(summary))
+    return "\n".join(lines + [""] + verdict_lines(summary) + health_lines(summary))
 
 
 def write_run(out_dir: str | Path, config_dict: dict, results: Results, force: bool,

@@ -65,6 +65,7 @@ from qran_jax.study.fmt import (
     fmt_paper_steps,
     fmt_rate,
     fmt_steps,
+    fmt_vci,
 )
 from qran_jax.study.measures import CHATTER_WINDOW, path_length_mm, sign_changes, window_values
 from qran_jax.study.verdicts import (
@@ -233,14 +234,14 @@ def _neuron_rows(run: RunData, c: int) -> list[Row]:
         q = quantiles(values)
         m = mean_stats(values)
         rows.append(Row(what, text, f"median {fmt(q[1], '.0f')}, central 95% of seeds "
-                        f"[{fmt(q[0], '.0f')}, {fmt(q[2], '.0f')}]; mean {fmt(m['mean'], '.1f')} "
-                        f"{fmt_ci(m['ci'], '.1f')}", "-", verdict_within(paper, q[0], q[2])))
+                        f"[{fmt(q[0], '.0f')}, {fmt(q[2], '.0f')}]; mean "
+                        f"{fmt_vci(m['mean'], m['ci'], '.1f')}", "-", verdict_within(paper, q[0], q[2])))
     w = min(GROWTH_WINDOW, neurons.shape[1] - 1)
     if w >= 1:
         gain = neurons[:, -1] - neurons[:, -1 - w]
         m = mean_stats(gain)
         rows.append(Row(f"neurons gained over the last {w} episodes", "still growing (Fig. 4b)",
-                        f"{fmt(m['mean'], '.2f')} {fmt_ci(m['ci'], '.2f')}",
+                        f"{fmt_vci(m['mean'], m['ci'], '.2f')}",
                         f"Wilcoxon {fmt_p(wilcoxon_p(gain))}",
                         verdict_effect(*m["ci"], MARGIN_NEURONS, +1)))
     return rows
@@ -301,12 +302,12 @@ def learner_rows(docs: Sequence[Mapping[str, Any]], paper_qran: PaperResult
         notes.append(
             f"Beyond the paper, {name} ({d['description']}; docs/studies.md, 'The ladder') "
             f"docks {fmt_rate(r)} in {fmt_steps(st)} steps from the same shared poses: against "
-            f"the linear controller {fmt(vl['rate']['diff'], '+.3f')} "
-            f"{fmt_ci(vl['rate']['ci'], '+.3f')} in success and "
-            f"{fmt(vl['steps']['diff'], '+.0f')} {fmt_ci(vl['steps']['ci'], '+.0f')} steps, "
-            f"against the behaviour policy {fmt(vb['rate']['diff'], '+.3f')} "
-            f"{fmt_ci(vb['rate']['ci'], '+.3f')} and {fmt(vb['steps']['diff'], '+.0f')} "
-            f"{fmt_ci(vb['steps']['ci'], '+.0f')} (paired, its own episodes; the behaviour and "
+            f"the linear controller {fmt_vci(vl['rate']['diff'], vl['rate']['ci'], '+.3f')} "
+            "in success and "
+            f"{fmt_vci(vl['steps']['diff'], vl['steps']['ci'], '+.0f')} steps, "
+            f"against the behaviour policy {fmt_vci(vb['rate']['diff'], vb['rate']['ci'], '+.3f')}"
+            f" and {fmt_vci(vb['steps']['diff'], vb['steps']['ci'], '+.0f')} "
+            "(paired, its own episodes; the behaviour and "
             "the data are eq. (3) over the linear prior).")
     return rows, notes
 
@@ -519,9 +520,8 @@ def analyze_action_set(run: RunData) -> ClaimResult:
         m5 = mean_stats(chatter[c5])
         res.rows.append(Row(f"Q-RAN sign changes of v_rot over the last {CHATTER_WINDOW} steps",
                             "Q-RAN: v_rot approaches zero at the goal (Fig. 5b)",
-                            f"{{-8, 8}}: {fmt(m2['mean'], '.2f')} {fmt_ci(m2['ci'], '.2f')}; "
-                            f"{{-8, -4, 0, 4, 8}}: {fmt(m5['mean'], '.2f')} "
-                            f"{fmt_ci(m5['ci'], '.2f')}",
+                            f"{{-8, 8}}: {fmt_vci(m2['mean'], m2['ci'], '.2f')}; "
+                            f"{{-8, -4, 0, 4, 8}}: {fmt_vci(m5['mean'], m5['ci'], '.2f')}",
                             f"Mann-Whitney {fmt_p(mannwhitney_p(chatter[c2], chatter[c5]))}",
                             NO_VERDICT))
         res.notes.append(
@@ -635,7 +635,7 @@ def analyze_basis(run: RunData) -> ClaimResult:
         if n.shape[1]:
             m = mean_stats(n[:, -1])
             res.rows.append(Row(f"{name}: neurons at the end of training", "(not reported)",
-                                f"{fmt(m['mean'], '.1f')} {fmt_ci(m['ci'], '.1f')}", "-",
+                                f"{fmt_vci(m['mean'], m['ci'], '.1f')}", "-",
                                 NO_VERDICT))
     res.paper = "quadratic basis for speed"
     if own:

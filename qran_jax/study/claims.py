@@ -92,6 +92,8 @@ class Strip:
       episode: (condition, seed, pose) of the first such episode, or None: there is none.
       path: the PNG, relative to REPORT.md ("": not drawn).
       text: what the strip shows, or why there is none.
+      note: where the figure was drawn, when not by this report (a report-only pass keeps the
+        figure the run's own invocation drew where its replay here ends otherwise).
     """
 
     controller: str
@@ -99,6 +101,7 @@ class Strip:
     episode: tuple[int, int, int] | None
     path: str = ""
     text: str = ""
+    note: str = ""
 
 
 def strip_episodes(run: RunData) -> list[Strip]:

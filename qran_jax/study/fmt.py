@@ -2,7 +2,9 @@
 
 Every number of REPORT.md's tables and notes goes through these (the claims' rows, the studies'
 cells, the provenance), so that one value reads the same everywhere: "-" where it is None or not
-finite, intervals as "[lo, hi]", p-values to 3 significant digits.
+finite, a value and its interval as "x [lo, hi]" with the same decimals, as many as two
+significant digits of the interval's width need (``base.numfmt``), p-values to 3 significant
+digits.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from qran_jax.base import stats
+from qran_jax.base import numfmt, stats
 from qran_jax.study.calibration import PaperResult
 
 
@@ -19,8 +21,21 @@ def fmt(x: Any, spec: str = ".3f") -> str:
     return format(float(x), spec) if stats.finite(x) else "-"
 
 
+def _places(spec: str) -> tuple[int, bool]:
+    """(decimals, signed) of a fixed-point spec such as ".3f" or "+.0f"."""
+    return int(spec.lstrip("+").lstrip(".").rstrip("f")), spec.startswith("+")
+
+
 def fmt_ci(ci: Sequence[float], spec: str = ".3f") -> str:
-    return f"[{fmt(ci[0], spec)}, {fmt(ci[1], spec)}]"
+    """``"[lo, hi]"`` with as many decimals as the interval's width needs, at most ``spec``'s
+    (``numfmt.decimals``)."""
+    return numfmt.interval(ci, *_places(spec))
+
+
+def fmt_vci(x: Any, ci: Sequence[float], spec: str = ".3f") -> str:
+    """``"x [lo, hi]"``: a value and its interval with the same decimals, as many as the
+    interval's width needs and at most ``spec``'s (``numfmt.value_ci``)."""
+    return numfmt.value_ci(x, ci, *_places(spec))
 
 
 def fmt_p(p: float) -> str:
@@ -31,14 +46,17 @@ def fmt_p(p: float) -> str:
 
 
 def fmt_rate(r: Mapping[str, Any]) -> str:
-    return (f"{fmt(r['rate'])} ({r['k']}/{r['n']}), CP {fmt_ci(r['cp'])}, "
-            f"boot {fmt_ci(r['boot'])}")
+    places = numfmt.decimals(*r["cp"])  # the rate and both intervals with the same decimals
+    return (f"{numfmt.number(r['rate'], places)} ({r['k']}/{r['n']}), CP "
+            f"{numfmt.bracket(r['cp'], places)}, boot {numfmt.bracket(r['boot'], places)}")
 
 
 def fmt_steps(s: Mapping[str, Any]) -> str:
     if not s["n"]:
         return "- (no successful episode)"
-    return f"{fmt(s['mean'], '.1f')} ± {fmt(s['std'], '.1f')} {fmt_ci(s['ci'], '.1f')} (n = {s['n']})"
+    places = numfmt.decimals(*s["ci"], 1)
+    return (f"{numfmt.number(s['mean'], places)} ± {numfmt.number(s['std'], places)} "
+            f"{numfmt.bracket(s['ci'], places)} (n = {s['n']})")
 
 
 def fmt_paper_rate(p: PaperResult) -> str:
@@ -52,4 +70,4 @@ def fmt_paper_steps(p: PaperResult) -> str:
 
 
 def fmt_diff(d: Mapping[str, Any], spec: str = "+.3f") -> str:
-    return f"{fmt(d['diff'], spec)} {fmt_ci(d['ci'], spec)}"
+    return fmt_vci(d["diff"], d["ci"], spec)

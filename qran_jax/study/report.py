@@ -14,13 +14,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from qran_jax.base import numfmt
 from qran_jax.base.stats import finite
 from qran_jax.run import cpu_target
 from qran_jax.study import controls as controls_mod
 from qran_jax.study import ladder as ladder_mod
 from qran_jax.study.claims import CLAIMS, NAMES, ClaimResult
-from qran_jax.study.fmt import fmt, fmt_ci
-from qran_jax.study.provenance import seed_list
+from qran_jax.study.fmt import fmt, fmt_ci, fmt_vci
+from qran_jax.study.provenance import describe_source, seed_list
 from qran_jax.study.studies import (
     HEALTH_FLAG_WORDS,
     STUDY_IDS,
@@ -90,7 +91,8 @@ def render_strips(res: ClaimResult) -> list[str]:
                 "replayed with the run's saved networks; frames from the first step to the "
                 "last, one below the other).", ""]
     for s in res.strips:
-        out += [f"**{NAMES.get(s.controller, s.controller)} {s.outcome}**: {s.text}.", ""]
+        note = f" ({s.note})" if s.note else ""
+        out += [f"**{NAMES.get(s.controller, s.controller)} {s.outcome}**: {s.text}{note}.", ""]
         if s.path:
             out += [f"![{Path(s.path).stem}]({s.path})", ""]
     if res.strip_note:
@@ -114,8 +116,8 @@ def _health_cell(h: Mapping[str, float]) -> str:
 def _ref_row(name: str, where: str, ref: Mapping[str, Any], n_extra: int) -> str:
     """A reference controller's row of a study table (rate and steps; no learner columns)."""
     r, st = ref["rate"], ref["steps"]
-    return _row(name, where, f"{fmt(r['rate'])} {fmt_ci(r['ci'])} ({r['k']}/{r['n']})",
-                f"{fmt(st['mean'], '.1f')} {fmt_ci(st['ci'], '.1f')}" if st["n"] else "-",
+    return _row(name, where, f"{fmt_vci(r['rate'], r['ci'])} ({r['k']}/{r['n']})",
+                f"{fmt_vci(st['mean'], st['ci'], '.1f')}" if st["n"] else "-",
                 "-", "-", *(["-"] * n_extra))
 
 
@@ -143,15 +145,15 @@ def study_table(res: StudyResult) -> str:
                               n_extra))
     for c in res.cells:
         health = _health_cell(c.health)
-        neurons = (f"{fmt(c.neurons.get('mean'), '.1f')} {fmt_ci(c.neurons['ci'], '.1f')}"
+        neurons = (f"{fmt_vci(c.neurons.get('mean'), c.neurons['ci'], '.1f')}"
                    if c.neurons else "-")
         cols = [c.name, f"{len(c.departures)}: {departures_text(c.departures)}",
-                f"{fmt(c.rate['rate'])} {fmt_ci(c.rate['ci'])} ({c.rate['k']}/{c.rate['n']})",
-                f"{fmt(c.steps['mean'], '.1f')} {fmt_ci(c.steps['ci'], '.1f')}" if c.steps["n"]
+                f"{fmt_vci(c.rate['rate'], c.rate['ci'])} ({c.rate['k']}/{c.rate['n']})",
+                f"{fmt_vci(c.steps['mean'], c.steps['ci'], '.1f')}" if c.steps["n"]
                 else "-", neurons, health]
         if extra:
             fb = c.fallback
-            cols += [f"{fmt(fb['rate']['rate'])} {fmt_ci(fb['rate']['ci'])}; "
+            cols += [f"{fmt_vci(fb['rate']['rate'], fb['rate']['ci'])}; "
                      f"{fmt(fb['steps']['mean'], '.1f')}" if fb else "-",
                      fmt(c.agreement, ".2f")]
         lines.append(_row(*cols))
@@ -165,7 +167,8 @@ def takes_table(cells: Sequence[StudyCell]) -> str:
         lines.append(_row(
             f"{c.name} ({c.study})", f"{c.n_departures}: {departures_text(c.departures)}",
             ", ".join(sorted({departure_kind(k) for k in c.departures})) or "-",
-            f"{fmt(c.rate['rate'])} ({c.rate['k']}/{c.rate['n']})", fmt_ci(c.rate["ci"]),
+            f"{numfmt.number(c.rate['rate'], numfmt.decimals(*c.rate['ci']))} "
+            f"({c.rate['k']}/{c.rate['n']})", fmt_ci(c.rate["ci"]),
             fmt(c.steps["mean"], ".1f")))
     return "\n".join(lines)
 
@@ -262,15 +265,15 @@ def render_controls(controls: Sequence[controls_mod.ControlResult]) -> list[str]
 def _rate_steps(m: Mapping[str, Any]) -> str:
     """"rate [ci]; steps [ci]" of a controller's {"rate", "steps"} (steps "-" if none)."""
     r, st = m["rate"], m["steps"]
-    return (f"{fmt(r['rate'])} {fmt_ci(r['ci'])}; "
-            + (f"{fmt(st['mean'], '.0f')} {fmt_ci(st['ci'], '.0f')}" if st["n"] else "-"))
+    return (f"{fmt_vci(r['rate'], r['ci'])}; "
+            + (f"{fmt_vci(st['mean'], st['ci'], '.0f')}" if st["n"] else "-"))
 
 
 def _docks(m: Mapping[str, Any]) -> str:
     """"rate [ci] in steps [ci] steps" (or "(no success)") for the headline's prose."""
     r, st = m["rate"], m["steps"]
-    return (f"{fmt(r['rate'])} {fmt_ci(r['ci'])} of its episodes"
-            + (f" in {fmt(st['mean'], '.0f')} {fmt_ci(st['ci'], '.0f')} steps" if st["n"]
+    return (f"{fmt_vci(r['rate'], r['ci'])} of its episodes"
+            + (f" in {fmt_vci(st['mean'], st['ci'], '.0f')} steps" if st["n"]
                else ""))
 
 
@@ -286,8 +289,8 @@ def headroom_table(docs: Sequence[Mapping[str, Any]]) -> str:
             d.get("label", "?").removesuffix(f"-{d.get('profile')}"), d.get("profile", "?"),
             f"{fmt(d.get('start_distance_m'), '.1f')} m",
             d["decision_period"], d["poses"], _rate_steps(d["base"]), _rate_steps(d["improved"]),
-            f"{fmt(d['rate_diff']['diff'], '+.3f')} {fmt_ci(d['rate_diff']['ci'], '+.3f')}; "
-            f"{fmt(d['steps_diff']['diff'], '+.0f')} {fmt_ci(d['steps_diff']['ci'], '+.0f')}",
+            f"{fmt_vci(d['rate_diff']['diff'], d['rate_diff']['ci'], '+.3f')}; "
+            f"{fmt_vci(d['steps_diff']['diff'], d['steps_diff']['ci'], '+.0f')}",
             fmt(d["share_departing"], ".2f"), "-" if gap is None else f"{gap:.2g}"))
     return "\n".join(lines)
 
@@ -380,7 +383,7 @@ class LadderSection(NamedTuple):
 
 
 def _diff(d: Mapping[str, Any], f: str) -> str:
-    return f"{fmt(d['diff'], f)} {fmt_ci(d['ci'], f)}"
+    return fmt_vci(d["diff"], d["ci"], f)
 
 
 def ladder_table(docs: Sequence[Mapping[str, Any]]) -> str:
@@ -397,7 +400,7 @@ def ladder_table(docs: Sequence[Mapping[str, Any]]) -> str:
         lines.append(_row(
             c["name"], c["features"] + (f" {c['degree']}" if c["features"] == "poly" else ""),
             c["estimator"], c["episodes"], c["hold"], fmt(c["epsilon"], "g"),
-            f"{fmt(r['rate'])} {fmt_ci(r['ci'])}",
+            f"{fmt_vci(r['rate'], r['ci'])}",
             fmt(st["mean"], ".0f") if st["n"] else "-",
             f"{_diff(d['vs_behaviour']['rate'], '+.3f')}; "
             f"{_diff(d['vs_behaviour']['steps'], '+.0f')}",
@@ -425,9 +428,9 @@ def render_ladder(section: LadderSection) -> list[str]:
            "'Line angle': poly-1's learned switching line against the prior's (0° the same).",
            "", ladder_mod.summary(res), "",
            f"References on the same poses: behaviour policy "
-           f"{fmt(d0['behaviour']['rate']['rate'])} {fmt_ci(d0['behaviour']['rate']['ci'])} in "
+           f"{fmt_vci(d0['behaviour']['rate']['rate'], d0['behaviour']['rate']['ci'])} in "
            f"{fmt(d0['behaviour']['steps']['mean'], '.0f')} steps; linear controller "
-           f"{fmt(d0['linear']['rate']['rate'])} {fmt_ci(d0['linear']['rate']['ci'])} in "
+           f"{fmt_vci(d0['linear']['rate']['rate'], d0['linear']['rate']['ci'])} in "
            f"{fmt(d0['linear']['steps']['mean'], '.0f')} steps.", "", ladder_table(res.docs),
            ""]
     if section.figure:
@@ -457,14 +460,14 @@ def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any
     if head is not None:
         text += (f" One step of rollout improvement above it ({head.get('profile')} profile, "
                  f"{head['poses']} poses) docks {_docks(head['improved'])}: "
-                 f"{fmt(head['steps_diff']['diff'], '+.0f')} "
-                 f"{fmt_ci(head['steps_diff']['ci'], '+.0f')} steps against the behaviour "
+                 f"{fmt_vci(head['steps_diff']['diff'], head['steps_diff']['ci'], '+.0f')} "
+                 "steps against the behaviour "
                  "policy on the same poses.")
     cells = [c for s in studies or () for c in s.cells]
     if cells:
         best = max(cells, key=lambda c: (c.lower if finite(c.lower) else -1.0, c.rate["rate"]))
         text += (f" The best learner of the {len(cells)} study cells run, **{best.name}** "
-                 f"({best.study}), docks {fmt(best.rate['rate'])} {fmt_ci(best.rate['ci'])}: "
+                 f"({best.study}), docks {fmt_vci(best.rate['rate'], best.rate['ci'])}: "
                  + ("it reaches the behaviour policy's rate." if "behaviour" in m and
                     best.rate["ci"][1] >= m["behaviour"]["rate"]["rate"] else
                     "no learner captures the behaviour policy, let alone the headroom above it."))
@@ -491,6 +494,70 @@ def _parts_text(parts: Mapping[str, Mapping[str, float]] | None) -> str:
     return " (before this report: " + "; ".join(
         f"{name} {fmt(p['wall_s'], '.1f')} s, {fmt(p['compile_s'], '.1f')} s of it compiling"
         for name, p in parts.items()) + ")"
+
+def _source(prov: Mapping[str, Any]) -> str:
+    """The tree of a provenance (``source``; ``git`` in reports made before it)."""
+    return describe_source(prov.get("source") or prov.get("git") or {})
+
+
+def _setup_lines(prov: Mapping[str, Any]) -> list[str]:
+    """The versions, device, host CPU and cache lines of one invocation's provenance."""
+    dev = prov.get("device") or {}
+    vers = prov.get("versions") or {}
+    return ["- versions: " + ", ".join(f"{k} {v or 'not recorded'}" for k, v in vers.items()),
+            f"- device: {dev.get('device_kind', '?')} ({dev.get('platform', '?')}, "
+            f"{dev.get('device_count', '?')} device(s)); XLA_FLAGS="
+            f"`{dev.get('xla_flags', '') or '(unset)'}`",
+            "- host CPU: " + (cpu_target.describe(dev["cpu"]) if dev.get("cpu") else
+                              "not recorded")
+            + " (CPU runs are bit-identical only on the same instruction set and jaxlib)",
+            "- JAX persistent compilation cache: "
+            + ("used" if prov.get("compile_cache") else "off")]
+
+
+def _made_by_lines(made: Mapping[str, Any] | None, runs_meta: Sequence[Mapping[str, Any]]
+                   ) -> list[str]:
+    """What made the runs a report-only pass reads: the earlier invocation's provenance, or
+    the runs' own records where it left none."""
+    if made:
+        return ([f"- source: {_source(made)}"] + _setup_lines(made)
+                + [f"- wall time: {fmt(made.get('wall_s'), '.1f')} s for that invocation"
+                   + _parts_text(made.get("parts"))])
+    sources = sorted({describe_source(m["source"]) for m in runs_meta if m.get("source")})
+    return ["- no report of the invocation is left beside them: what the runs recorded "
+            "themselves is in the table below (device, jaxlib, time)"
+            + (f"; their tree: {'; '.join(sources)}" if sources else "")]
+
+
+def provenance_section(prov: Mapping[str, Any], runs_meta: Sequence[Mapping[str, Any]]
+                       ) -> list[str]:
+    """REPORT.md's "Provenance": the tree, versions and device of this invocation (and, for a
+    ``--report-only`` pass, of the one that made the runs), then one row per run."""
+    out = []
+    if prov.get("report_only"):
+        out += ["The runs were made by an earlier invocation, whose records follow; this report "
+                "was drawn from them by `qran reproduce --report-only` (figures redrawn, nothing "
+                "trained again).", "", "The invocation that made the runs:", ""]
+        out += _made_by_lines(prov.get("runs_made_by"), runs_meta)
+        out += ["", "This report-only pass:", ""]
+    runs_s = (f"{fmt(sum(m.get('wall_s') or 0.0 for m in runs_meta), '.1f')} s for the runs "
+              "(the sum of the table's wall s; compiling is the time JAX spent compiling "
+              "programs or loading them from the persistent cache)")
+    out += [f"- source: {_source(prov)}", *_setup_lines(prov),
+            f"- wall time: {runs_s}" if prov.get("report_only") else
+            f"- wall time: {fmt(prov.get('wall_s'), '.1f')} s for this invocation"
+            + _parts_text(prov.get("parts")) + f"; {runs_s}", ""]
+    out += ["| run | config sha256 | seeds | dynamics | profile | device | wall s | of it "
+            "compiling s |", "|---|---|---|---|---|---|---|---|"]
+    for m in runs_meta:
+        device = m.get("device_kind", "?") + (f", jaxlib {m['jaxlib']}" if m.get("jaxlib")
+                                               else "")
+        out.append(f"| {m['run']} | `{m['config_hash'][:16]}` | "
+                   f"{_cell(seed_list(m['root_seed'], m['seeds']))} | {m.get('dynamics', '?')} | "
+                   f"{m.get('profile', '?')} | {device} | "
+                   f"{fmt(m.get('wall_s'), '.1f')} | {fmt(m.get('compile_s'), '.1f')} |")
+    return out + [""]
+
 
 def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
            runs_meta: Sequence[Mapping[str, Any]], command: str = "",
@@ -568,30 +635,5 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
     out += ["", "The causes measured so far are in the claims' notes (evaluation failures by "
             "cause, the policy probe of docs/probes.md) and in README.md / docs/paper-notes.md.",
             "", "## Provenance", ""]
-    git = provenance.get("git") or {}
-    dev = provenance.get("device") or {}
-    vers = provenance.get("versions") or {}
-    out += [f"- git commit: {git.get('commit') or 'unknown (no git)'}"
-            + ("" if git.get("dirty") is None else
-               f", working tree {'dirty' if git['dirty'] else 'clean'}"),
-            "- versions: " + ", ".join(f"{k} {v}" for k, v in vers.items()),
-            f"- device: {dev.get('device_kind', '?')} ({dev.get('platform', '?')}, "
-            f"{dev.get('device_count', '?')} device(s)); XLA_FLAGS="
-            f"`{dev.get('xla_flags', '') or '(unset)'}`",
-            "- host CPU: " + (cpu_target.describe(dev["cpu"]) if dev.get("cpu") else "not recorded")
-            + " (CPU runs are bit-identical only on the same instruction set and jaxlib)",
-            f"- JAX persistent compilation cache: {provenance.get('compile_cache') or 'off'}",
-            f"- wall time: {fmt(provenance.get('wall_s'), '.1f')} s for this invocation"
-            + _parts_text(provenance.get("parts")) + "; "
-            f"{fmt(sum(m.get('wall_s') or 0.0 for m in runs_meta), '.1f')} s for the runs "
-            "(the sum of the table's wall s; compiling is the time JAX spent compiling "
-            "programs or loading them from the persistent cache)", ""]
-    out += ["| run | config sha256 | seeds | dynamics | profile | device | wall s | of it "
-            "compiling s |", "|---|---|---|---|---|---|---|---|"]
-    for m in runs_meta:
-        out.append(f"| {m['run']} | `{m['config_hash'][:16]}` | "
-                   f"{_cell(seed_list(m['root_seed'], m['seeds']))} | {m.get('dynamics', '?')} | "
-                   f"{m.get('profile', '?')} | {m.get('device_kind', '?')} | "
-                   f"{fmt(m.get('wall_s'), '.1f')} | {fmt(m.get('compile_s'), '.1f')} |")
-    out.append("")
+    out += provenance_section(provenance, runs_meta)
     return "\n".join(out)

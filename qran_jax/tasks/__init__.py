@@ -27,6 +27,6 @@ def get(name: str) -> Task:
         return importlib.import_module("qran_jax.tasks.gymnax_adapter").make_task(
             name[len(GYMNAX_PREFIX):])
     if name not in TASKS:
-        raise ValueError(f"unknown task {name!r}; allowed: {', '.join(TASKS)}, "
+        raise ValueError(f"task = {name!r}: unknown; allowed: {', '.join(TASKS)}, "
                          f"{GYMNAX_PREFIX}NAME (a gymnax environment)")
     return importlib.import_module(TASKS[name]).TASK

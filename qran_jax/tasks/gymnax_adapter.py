@@ -93,7 +93,7 @@ def environment(name: str) -> tuple[Any, Any]:
     """
     gymnax = _gymnax()
     if name not in gymnax.registered_envs:
-        raise GymnaxError(f"[env] task = '{PREFIX}{name}': no such gymnax environment; allowed: "
+        raise GymnaxError(f"[env] task = '{PREFIX}{name}': unknown; allowed: "
                           + ", ".join(PREFIX + n for n in gymnax.registered_envs))
     env, params = gymnax.make(name)
     space = env.action_space(params)
@@ -136,8 +136,8 @@ def _box(name: str, low: tuple[float, ...], high: tuple[float, ...]
     m = space.shape[0]
     if low or high:
         if len(low) != m or len(high) != m:
-            raise ValueError(f"obs_low and obs_high need {m} values each ({PREFIX}{name}'s "
-                             f"observation), got {len(low)} and {len(high)}")
+            raise ValueError(f"obs_low, obs_high = {list(low)}, {list(high)}: expected {m} "
+                             f"values each ({PREFIX}{name}'s observation)")
         box = list(zip(low, high, strict=True))
     else:
         lo, hi = jnp.broadcast_to(space.low, (m,)), jnp.broadcast_to(space.high, (m,))

@@ -83,12 +83,19 @@ def make_figures(claim: str, run: results_mod.RunData, runs: dict[str, results_m
 STRIP_FRAMES = 6  # frames of an episode strip in REPORT.md
 
 
-def make_strips(run: results_mod.RunData, fig_dir: Path) -> tuple[list[claims_mod.Strip], str]:
+# A strip of an earlier report over the same runs, by its figure path: (episode, text).
+KeptStrips = Mapping[str, tuple[tuple[int, ...], str]]
+
+
+def make_strips(run: results_mod.RunData, fig_dir: Path, kept: KeptStrips | None = None
+                ) -> tuple[list[claims_mod.Strip], str]:
     """Draws a claim run's episode strips (``claims.strip_episodes``) into ``fig_dir``.
 
     Each episode is replayed with the run's saved networks (``replay``, batch "saved") and
     checked against the run; nothing is trained again, so a strip whose networks the run did
-    not save (a run made before they were saved) is left out.
+    not save (a run made before they were saved) is left out. Where the replay here ends
+    otherwise (another backend's floats) and ``kept`` has the strip of the same episode that
+    the invocation which made the run drew (``kept_strips``), its figure stays and is linked.
 
     Returns:
       (the strips, paths relative to ``fig_dir``'s parent; a one-line note naming the
@@ -110,6 +117,8 @@ def make_strips(run: results_mod.RunData, fig_dir: Path) -> tuple[list[claims_mo
                 lacking.append(claims_mod.NAMES.get(strip.controller, strip.controller))
                 continue
             strip = _draw_strip(source, choice, strip, fig_dir, run.meta.get("device_kind"))
+            strip = _keep_earlier(strip, run.name, fig_dir, kept or {},
+                                  run.meta.get("device_kind"))
         strips.append(strip)
     note = (f"Episode strips of {', '.join(dict.fromkeys(lacking))} not drawn: "
             f"`runs/{run.name}` has no saved networks (a run made before runs saved them, and "
@@ -144,6 +153,32 @@ def _draw_strip(source: replay.Source, choice: replay.Choice, strip: claims_mod.
     drift = f"; the replay's {checked.problems[0]}" if checked.problems else ""
     return dataclasses.replace(strip, path=f"{fig_dir.name}/{path.name}",
                                text=f"{where}, {render.outcome_text(episode)}{drift}")
+
+
+def kept_strips(report_json: Mapping[str, Any]) -> dict[str, tuple[tuple[int, ...], str]]:
+    """The drawn strips of an earlier report.json (its claims' ``strips``), by figure path."""
+    out = {}
+    for claim in report_json.get("claims") or []:
+        for s in claim.get("strips") or []:
+            if s.get("path") and s.get("episode") is not None:
+                out[s["path"]] = (tuple(s["episode"]), s.get("text", ""))
+    return out
+
+
+def _keep_earlier(strip: claims_mod.Strip, run_name: str, fig_dir: Path, kept: KeptStrips,
+                  made_on: str | None) -> claims_mod.Strip:
+    """``strip`` as the earlier report drew it, where this replay could not draw it and that
+    report's figure of the same episode is still in ``fig_dir``; else ``strip``."""
+    if strip.path or strip.episode is None:
+        return strip
+    name = f"{run_name}-strip-{strip.controller}-{strip.outcome}.png"
+    episode, text = kept.get(f"{fig_dir.name}/{name}", (None, ""))
+    if episode != tuple(strip.episode) or not (fig_dir / name).is_file():
+        return strip
+    why = strip.text.split(": not drawn, ", 1)[-1]
+    return dataclasses.replace(strip, path=f"{fig_dir.name}/{name}", text=text, note=(
+        f"drawn on {made_on or 'the device that made the run'} when the run was made; this "
+        f"report's replay was not: {why}"))
 
 
 def _other_backend(made_on: str | None) -> str:

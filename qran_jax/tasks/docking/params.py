@@ -14,7 +14,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from qran_jax.base.validate import check_choice, check_int, check_range
+from qran_jax.base.validate import check_choice, check_int, check_range, show
 
 DYNAMICS = ("kinematic", "mjx")
 SENSINGS = ("ideal", "camera")
@@ -44,11 +44,14 @@ MJX_CAM_FORWARD_M = 0.234935
 def _check_interval(name: str, value: Any, lo: float, hi: float) -> None:
     """Raises ValueError unless ``value`` is a pair (low < high) inside ``[lo, hi]``."""
     if not isinstance(value, tuple | list) or len(value) != 2:
-        raise ValueError(f"{_OWN}.{name} = {value!r} must be a pair (low, high)")
+        raise ValueError(f"{name} = {show(value)}: expected a pair [low, high]")
     for end in value:
-        check_range(_OWN, name, end, lo, hi)
+        try:
+            check_range(_OWN, name, end, lo, hi)
+        except ValueError as err:  # "name = end: ..." as "name = (low, high): ..."
+            raise ValueError(f"{name} = {show(value)}: {str(err).partition(': ')[2]}") from None
     if all(isinstance(end, int | float) for end in value) and not value[0] < value[1]:
-        raise ValueError(f"{_OWN}.{name} = {value!r} is inverted; allowed: low < high")
+        raise ValueError(f"{name} = {show(value)}: inverted; allowed: low < high")
 
 
 def _concrete_numbers(value: Any) -> bool:
@@ -215,7 +218,7 @@ class EnvParams:
         if self.dynamics == "mjx" and isinstance(tau, int | float) and tau not in (
                 0.0, MJX_DRIVE_TAU_S):
             raise ValueError(
-                f"{_OWN}.base_tau_s = {tau!r} with dynamics = 'mjx': the MJX base's drive lag is "
+                f"base_tau_s = {tau!r} with dynamics = 'mjx': the MJX base's drive lag is "
                 f"its actuators' ({MJX_DRIVE_TAU_S} s, assets/docking.xml); allowed: 0 or "
                 f"{MJX_DRIVE_TAU_S}, or use dynamics = 'kinematic'")
 
@@ -223,9 +226,9 @@ class EnvParams:
         """Under MJX, dt / MJX_SUBSTEPS must be a stable physics timestep."""
         if isinstance(self.dt, int | float) and self.dt / MJX_SUBSTEPS > MJX_MAX_TIMESTEP:
             raise ValueError(
-                f"{_OWN}.dt = {self.dt!r} with dynamics = 'mjx' gives a physics timestep of "
+                f"dt = {self.dt!r} with dynamics = 'mjx': a physics timestep of "
                 f"{self.dt / MJX_SUBSTEPS:g} s ({MJX_SUBSTEPS} substeps), above the stable "
-                f"{MJX_MAX_TIMESTEP} s; allowed: 0 < dt <= {MJX_SUBSTEPS * MJX_MAX_TIMESTEP:g}")
+                f"{MJX_MAX_TIMESTEP} s; allowed: (0, {MJX_SUBSTEPS * MJX_MAX_TIMESTEP:g}]")
 
     def _check_mjx_geometry(self) -> None:
         """Under MJX, the fields that assets/docking.xml fixes must equal the XML's values."""
@@ -233,7 +236,7 @@ class EnvParams:
             value = getattr(self, name)
             if _concrete_numbers(value) and not _close(value, fixed):
                 raise ValueError(
-                    f"{_OWN}.{name} = {value!r} with dynamics = 'mjx': assets/docking.xml fixes "
+                    f"{name} = {show(value)} with dynamics = 'mjx': assets/docking.xml fixes "
                     f"it; allowed: {fixed!r}, or use dynamics = 'kinematic'")
         parts = (self.gripper_reach_m, self.cam_height_m, self.table_height_m, self.can_height_m,
                  self.tilt_range_deg)
@@ -243,11 +246,11 @@ class EnvParams:
         forward = self.gripper_reach_m - drop / math.tan(math.radians(self.tilt_range_deg[1]))
         if abs(forward - MJX_CAM_FORWARD_M) > 1e-6:
             raise ValueError(
-                f"{_OWN}: with dynamics = 'mjx' the camera mount of assets/docking.xml is "
-                f"{MJX_CAM_FORWARD_M} m ahead of the axle, but gripper_reach_m, table_height_m "
-                f"and can_height_m = {self.gripper_reach_m!r}, {self.table_height_m!r}, "
-                f"{self.can_height_m!r} put it at {forward:.6f} m; allowed: the defaults "
-                f"(0.3, 0.72, 0.122) or any values that keep the mount, or dynamics = 'kinematic'")
+                f"gripper_reach_m, table_height_m, can_height_m = {self.gripper_reach_m!r}, "
+                f"{self.table_height_m!r}, {self.can_height_m!r} with dynamics = 'mjx': they put "
+                f"the camera mount {forward:.6f} m ahead of the axle, not assets/docking.xml's "
+                f"{MJX_CAM_FORWARD_M} m; allowed: the defaults (0.3, 0.72, 0.122) or any values "
+                "that keep the mount, or dynamics = 'kinematic'")
 
     @property
     def can_center_z(self) -> jax.Array:

@@ -75,7 +75,7 @@ def resolve_env(table: Mapping[str, Any]) -> tuple[dict[str, Any], str]:
     table = dict(table)
     name = table.pop("profile", DEFAULT_PROFILE)
     if not isinstance(name, str) or name not in PROFILES:
-        raise ValueError(f"[env] profile = {name!r} is not a simulation profile; "
+        raise ValueError(f"[env] profile = {name!r}: unknown; "
                          f"allowed: {', '.join(PROFILES)}")
     return {**PROFILES[name], **table}, name
 
