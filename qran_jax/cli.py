@@ -370,7 +370,7 @@ REPRODUCE_TIMES = """\
 time it takes (every part, an empty compilation cache; docs/benchmarks.md):
   --seeds 64    2-core CPU: 9.3 min (reports/cpu-64)
   --seeds 256   the default: on a 2-core CPU several times the 64-seed run (not measured); use a GPU
-  --seeds 1024  one NVIDIA H200: 6.1 min (reports/paper); the MJX base's claims alone 12.3 min
+  --seeds 1024  one NVIDIA H100: 4.8 min (reports/paper; 6.1 on an H200); MJX claims 12.3 min
   --dynamics mjx is about 6x slower than kinematic on a CPU
 
 examples:

@@ -140,8 +140,9 @@ def test_health_lines_name_the_flags():
     lines = results.health_lines(summary)
     assert lines == ["health: condition 0: some of the learner's neurons are centred "
                      "outside the input box on 75 % of the seeds (returns lie in [-0.399, "
-                     "1.000]). For the faithful Q-RAN this is its known failure (README, 'The "
-                     "result'); what each flag means: docs/outputs.md, 'health'."]
+                     "1.000]). For the faithful Q-RAN (approximator 'ran') this is its known "
+                     "failure (README, 'The result'); what each flag means: docs/outputs.md, "
+                     "'health'."]
     one = [{"condition": 0, "train": {"health_return_bounds": [-0.399, 1.0],
                                       "health_q_outside_flagged_fraction": 1.0,
                                       "health_max_abs_q_flagged_fraction": 1.0}}]

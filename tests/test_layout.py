@@ -126,6 +126,11 @@ def test_imports_stack_one_way():
     for module, forbidden in within.items():
         assert not graph[module] & forbidden, (module, graph[module] & forbidden)
     assert graph["qran_jax.base.stats"] == set()  # the ground: generic statistics
+    # the learner protocol: below every learner, and the learners below the Q-learning step
+    assert graph["qran_jax.learn.learner"] == set()
+    assert "qran_jax.learn.qlearning" not in graph["qran_jax.learn.approximators"]
+    assert {"qran_jax.learn.learner", "qran_jax.learn.approximators"} <= graph[
+        "qran_jax.learn.qlearning"]
     for module in ("qran_jax.study.verdicts", "qran_jax.study.fmt", "qran_jax.study.measures",
                    "qran_jax.study.provenance", "qran_jax.study.calibration"):
         assert {d for d in graph[module] if d.startswith("qran_jax.study")} <= {

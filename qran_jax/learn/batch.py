@@ -175,31 +175,41 @@ def online_q(cfg: feat.FeatureConfig, data: Transitions, lr: float) -> jax.Array
     return jax.lax.scan(step, theta0, rows)[0]
 
 
-class _RLS(NamedTuple):
+class RLS(NamedTuple):
+    """Recursive least-squares TD's running solve: theta = inv b."""
+
     inv: jax.Array  # [D, D] (A + ridge I)^-1
     b: jax.Array  # [D]
 
 
-def rls_q(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array:
-    """Recursive LSTDQ of the greedy policy: per transition, Sherman-Morrison's update of
-    (A + ridge I)^-1 by the rank-one term phi (phi - discount phi'_greedy)^T, with phi'_greedy
-    the next greedy features under the current solution theta = inv b."""
-    def step(c: _RLS, row):
-        s, a, r, disc, s_next, live = row
-        x = feat.q_features(cfg, s, a)
-        every = feat.all_q_features(cfg, s_next)
-        x_next = every[jnp.argmax(every @ (c.inv @ c.b))]
-        u = x - disc * x_next
-        inv_x = c.inv @ x
-        denom = 1.0 + u @ inv_x
-        inv = c.inv - jnp.outer(inv_x, u @ c.inv) / denom
-        keep = live & (jnp.abs(denom) > 1e-8)
-        return _RLS(jnp.where(keep, inv, c.inv), jnp.where(live, c.b + r * x, c.b)), None
+def rls_init(d: int, ridge: float | jax.Array) -> RLS:
+    """Nothing seen: inv = I / ridge, b = 0 (theta = 0)."""
+    return RLS(jnp.eye(d, dtype=jnp.float32) / ridge, jnp.zeros(d, jnp.float32))
 
-    d = feat.n_features(cfg)
-    init = _RLS(jnp.eye(d, dtype=jnp.float32) / ridge, jnp.zeros(d, jnp.float32))
+
+def rls_update(cfg: feat.FeatureConfig, c: RLS, s: jax.Array, a: jax.Array, r: jax.Array,
+               disc: jax.Array, s_next: jax.Array, live: jax.Array | bool = True) -> RLS:
+    """One transition of recursive LSTDQ of the greedy policy: Sherman-Morrison's update of
+    (A + ridge I)^-1 by the rank-one term phi (phi - discount phi'_greedy)^T, phi'_greedy the
+    next greedy features under the current solution theta = inv b (``live`` False: none)."""
+    x = feat.q_features(cfg, s, a)
+    every = feat.all_q_features(cfg, s_next)
+    x_next = every[jnp.argmax(every @ (c.inv @ c.b))]
+    u = x - disc * x_next
+    inv_x = c.inv @ x
+    denom = 1.0 + u @ inv_x
+    inv = c.inv - jnp.outer(inv_x, u @ c.inv) / denom
+    keep = live & (jnp.abs(denom) > 1e-8)
+    return RLS(jnp.where(keep, inv, c.inv), jnp.where(live, c.b + r * x, c.b))
+
+
+def rls_q(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array:
+    """Recursive LSTDQ of the greedy policy over the transitions in order (``rls_update``)."""
+    def step(c: RLS, row):
+        return rls_update(cfg, c, *row), None
+
     rows = (data.s, data.a, data.reward, data.discount, data.s_next, data.mask)
-    c = jax.lax.scan(step, init, rows)[0]
+    c = jax.lax.scan(step, rls_init(feat.n_features(cfg), ridge), rows)[0]
     return c.inv @ c.b
 
 

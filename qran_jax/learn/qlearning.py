@@ -25,7 +25,9 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax.base.validate import check_choice, check_int, check_range
-from qran_jax.learn import mlp_q, poly_q, ran, tiles
+from qran_jax.learn import approximators, learner, mlp_q, poly_q, ran, tiles
+from qran_jax.learn import features as feat
+from qran_jax.learn.learner import LearnInfo, NetStats
 
 PRIORS = ("linear", "ran", "none")
 EPSILON_DECAYS = ("constant", "literal", "exponential")
@@ -34,7 +36,7 @@ TIMEOUTS = ("bootstrap", "terminal")
 Q_FORMS = ("joint", "per_action")
 # the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
 STATES = ("alpha_beta", "alpha_beta_p", "observation")
-APPROXIMATORS = ("ran", "mlp", "tiles", "poly")
+APPROXIMATORS = ("ran", *approximators.LEARNERS)  # the learners of ``LEARNERS``
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
 RANGE_TOL = 0.01
@@ -73,7 +75,11 @@ class QConfig:
         a weight vector of each action's; joint, the action feature u tiled as one more
         dimension) or "poly" (beyond the paper, issue 30: a linear Q over the monomials of
         x = 2 s - 1 up to ``poly_degree``, ``poly_q``; degree 1 per action is the prior's own
-        policy class; one normalized LMS step of ``poly_lr`` per transition).
+        policy class; one normalized LMS step of ``poly_lr`` per transition) or "rls" (beyond
+        the paper: a linear Q over the fixed ``features``, learned by recursive least-squares
+        TD with ridge ``rls_ridge``, ``approximators.RLS``; features "poly" of degree 1 are the
+        ladder's poly1-rls; one weight vector per action, so ``q_form = "per_action"``; the
+        target's variants (``double``, ``advantage``, ``clip_targets``) do not apply).
       mlp_hidden: hidden layer sizes of the MLP (static).
       mlp_lr: the MLP optimizer's step size.
       mlp_optimizer: "adam" or "sgd" (optax).
@@ -84,6 +90,10 @@ class QConfig:
         tiling, Fig. 10.2's best).
       poly_degree: the poly features' highest total degree, 1 to 3 (static).
       poly_lr: the poly features' normalized LMS step (1 moves Q(s, a) onto the target).
+      features: the "rls" learner's fixed features (``features.KINDS``: "poly" of
+        ``poly_degree``, "grid", "tiles" of ``tile_tilings`` x ``tile_per_dim``, "dueling";
+        static).
+      rls_ridge: the "rls" learner's ridge: its solve starts from (ridge I)^-1 (> 0).
       advantage: beyond the paper (issue 24): Baird's advantage learning, the action-gap
         increasing operator of Bellemare et al. (2016): the target of eq. (5) minus
         ``advantage * (max_u Q(s, u) - Q(s, a))``; 0 is Q-learning (the paper). Static: 0
@@ -124,6 +134,8 @@ class QConfig:
     tile_lr: float = 0.5
     poly_degree: int = 1
     poly_lr: float = 0.1
+    features: str = "poly"
+    rls_ridge: float = 1e-3
     advantage: float = 0.0
     clip_targets: bool = False
     double: bool = False
@@ -160,41 +172,44 @@ class QConfig:
         check_range(own, "tile_lr", self.tile_lr, 0.0, 2.0, lo_open=True)
         check_int(own, "poly_degree", self.poly_degree, 1, 3)
         check_range(own, "poly_lr", self.poly_lr, 0.0, 2.0, lo_open=True)
+        check_choice(own, "features", self.features, feat.KINDS)
+        check_range(own, "rls_ridge", self.rls_ridge, 0.0, 1e6, lo_open=True)
+        self._check_transition_learner()
         check_range(own, "advantage", self.advantage, 0.0, 1.0)
         check_range(own, "fallback_margin", self.fallback_margin, 0.0, 1e6)
         check_int(own, "decision_period", self.decision_period, 1, 1000)
+
+    def _check_transition_learner(self) -> None:
+        """A learner of whole transitions (``Learner.observe``) forms its own bootstrap: the
+        target's variants do not apply, and "rls" has one weight vector per action."""
+        if self.approximator != "rls":
+            return
+        if self.q_form != "per_action":
+            raise ValueError(f"q_form = {self.q_form!r}: approximator = 'rls' has one weight "
+                             "vector per action; allowed with it: 'per_action'")
+        for name, on in (("double", self.double), ("advantage", self.advantage > 0.0),
+                         ("clip_targets", self.clip_targets)):
+            if on:
+                raise ValueError(f"{name} = {getattr(self, name)!r}: a variant of eq. (5)'s "
+                                 "target, and approximator = 'rls' learns whole transitions; "
+                                 "allowed with it: the default (off)")
 
 
 jax.tree_util.register_dataclass(
     QConfig,
     data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr", "poly_lr",
-                 "fallback_margin"],
+                 "rls_ridge", "fallback_margin"],
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
                  "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
-                 "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "advantage",
+                 "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "features",
+                 "advantage",
                  "clip_targets",
                  "double", "decision_period"],
 )
 
 
-class LearnInfo(NamedTuple):
-    """What one learning step did (per agent step)."""
-
-    td_error: jax.Array
-    target: jax.Array
-    inserted: jax.Array
-    refused: jax.Array
-
-
-class NetStats(NamedTuple):
-    """Counters of a Q-network, summed over the per-action nets (``net_stats``)."""
-
-    neurons: jax.Array
-    examples: jax.Array
-    saturated: jax.Array
-
-
-QNet = ran.RANState | mlp_q.MLPState | tiles.TileState | poly_q.PolyState
+QNet = (ran.RANState | mlp_q.MLPState | tiles.TileState | poly_q.PolyState
+        | approximators.RLSState)
 
 
 def exploration_rate(config: QConfig, n: jax.Array) -> jax.Array:
@@ -204,8 +219,7 @@ def exploration_rate(config: QConfig, n: jax.Array) -> jax.Array:
 
 def action_features(config: QConfig) -> jax.Array:
     """[A] the actions normalized to [0, 1] by the set's range (Section IV-C normalizes x)."""
-    u = jnp.asarray(config.actions, jnp.float32)
-    return (u - u.min()) / (u.max() - u.min())
+    return learner.action_features(config.actions)
 
 
 def state_dim(config: QConfig, m: int | None = None) -> int:
@@ -287,10 +301,69 @@ def _single(config: QConfig) -> QConfig:
     return dataclasses.replace(config, double=False)
 
 
-def tile_config(config: QConfig, dim: int) -> tiles.TileConfig:
-    """The tile coder of ``config`` over inputs of ``dim`` components."""
-    return tiles.TileConfig(dim=dim, n_tilings=config.tile_tilings,
-                            tiles_per_dim=config.tile_per_dim, hash_size=config.tile_hash)
+tile_config = approximators.tile_config
+
+
+def _ran_init(ran_config: ran.RANConfig, config: QConfig, key: jax.Array, m: int
+              ) -> ran.RANState:
+    """The Q-RAN: one RAN over x = [s, u] (eq. 2), or one per action (leaves [A, ...])."""
+    net = _init_ran(ran_config, config, m)
+    if config.q_form == "joint":
+        return net
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (len(config.actions), *jnp.shape(x))), net)
+
+
+def _ran_q(ran_config: ran.RANConfig, config: QConfig, net: ran.RANState, s: jax.Array
+           ) -> jax.Array:
+    if config.q_form == "per_action":
+        s = s.astype(net.centers.dtype)
+        return jax.vmap(lambda n: ran.predict(ran_config, n, s))(net)
+    return ran.predict_batch(ran_config, net,
+                             learner.joint_inputs(config.actions, s, net.centers.dtype))
+
+
+def _ran_fit(ran_config: ran.RANConfig, config: QConfig, net: ran.RANState, s: jax.Array,
+             action: jax.Array, target: jax.Array) -> tuple[ran.RANState, LearnInfo]:
+    """The RAN's step toward Q^t(s, a): it grows or makes an LMS step (eqs. 6-10)."""
+    if config.q_form == "per_action":  # only action a's network sees the sample
+        one = jax.tree.map(lambda leaf: leaf[action], net)
+        one, info = ran.update(ran_config, one, s.astype(one.centers.dtype), target)
+        net = jax.tree.map(lambda leaf, new: leaf.at[action].set(new), net, one)
+    else:
+        u = action_features(config)[action].astype(net.centers.dtype)
+        x = jnp.concatenate([s.astype(net.centers.dtype), u[None]])
+        net, info = ran.update(ran_config, net, x, target)
+    return net, LearnInfo(
+        td_error=info.error, target=target, inserted=info.inserted, refused=info.refused
+    )
+
+
+def _ran_advance(ran_config: ran.RANConfig, config: QConfig, net: ran.RANState
+                 ) -> ran.RANState:
+    if config.q_form == "per_action":
+        return jax.vmap(lambda n: ran.advance(ran_config, n))(net)
+    return ran.advance(ran_config, net)
+
+
+def _ran_stats(config: QConfig, net: ran.RANState) -> NetStats:
+    if config.q_form == "joint":
+        return NetStats(net.count, net.n_updates, net.saturated)
+    return NetStats(jnp.sum(net.count).astype(jnp.int32),
+                    jnp.sum(net.n_updates).astype(jnp.int32), jnp.any(net.saturated))
+
+
+# Every learner of ``approximator``: the paper's Q-RAN first (docs/architecture.md, "A new
+# learner": one module of its functions and one line here).
+LEARNERS: dict[str, learner.Learner] = {
+    "ran": learner.Learner(init=_ran_init, q=_ran_q, fit=_ran_fit, observe=None,
+                           advance=_ran_advance, stats=_ran_stats),
+    **approximators.LEARNERS,
+}
+
+
+def learner_of(config: QConfig) -> learner.Learner:
+    """The ``Learner`` of ``config.approximator``."""
+    return LEARNERS[config.approximator]
 
 
 def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array,
@@ -308,25 +381,7 @@ def init_net(ran_config: ran.RANConfig, config: QConfig, key: jax.Array,
         one = _single(config)
         return jax.tree.map(lambda a, b: jnp.stack([a, b]), init_net(ran_config, one, k0, m),
                             init_net(ran_config, one, k1, m))
-    n_actions = len(config.actions)
-    out = 1 if config.q_form == "joint" else n_actions
-    if config.approximator == "mlp":
-        return mlp_q.init(key, input_dim(config, m), config.mlp_hidden, out,
-                          config.mlp_optimizer)
-    if config.approximator == "tiles":
-        return tiles.init(tile_config(config, input_dim(config, m)), out)
-    if config.approximator == "poly":
-        return poly_q.init(input_dim(config, m), config.poly_degree, out)
-    net = _init_ran(ran_config, config, m)
-    if config.q_form == "joint":
-        return net
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n_actions, *jnp.shape(x))), net)
-
-
-def _joint_inputs(config: QConfig, s: jax.Array, dtype) -> jax.Array:
-    """[A, m + 1] the inputs x = [s, u] of every action (eq. 2)."""
-    u = action_features(config).astype(dtype)
-    return jnp.concatenate([jnp.broadcast_to(s, (u.shape[0], s.shape[-1])), u[:, None]], axis=-1)
+    return learner_of(config).init(ran_config, config, key, state_dim(config, m))
 
 
 def q_values(ran_config: ran.RANConfig, net: QNet, config: QConfig, s: jax.Array) -> jax.Array:
@@ -335,25 +390,7 @@ def q_values(ran_config: ran.RANConfig, net: QNet, config: QConfig, s: jax.Array
     if config.double:
         one = _single(config)
         return jnp.mean(jax.vmap(lambda n: q_values(ran_config, n, one, s))(net), axis=0)
-    if config.approximator == "tiles":
-        if config.q_form == "per_action":
-            return tiles.apply(tile_config(config, s.shape[-1]), net, s)
-        xs = _joint_inputs(config, s, jnp.float32)
-        return jax.vmap(lambda x: tiles.apply(tile_config(config, x.shape[-1]), net, x)[0])(xs)
-    if config.approximator == "poly":
-        if config.q_form == "per_action":
-            return poly_q.apply(net, s, config.poly_degree)
-        xs = _joint_inputs(config, s, jnp.float32)
-        return jax.vmap(lambda x: poly_q.apply(net, x, config.poly_degree)[0])(xs)
-    if config.approximator == "mlp":
-        if config.q_form == "per_action":
-            return mlp_q.apply(net.params, s)
-        xs = _joint_inputs(config, s, jnp.float32)
-        return jax.vmap(lambda x: mlp_q.apply(net.params, x)[0])(xs)
-    if config.q_form == "per_action":
-        s = s.astype(net.centers.dtype)
-        return jax.vmap(lambda n: ran.predict(ran_config, n, s))(net)
-    return ran.predict_batch(ran_config, net, _joint_inputs(config, s, net.centers.dtype))
+    return learner_of(config).q(ran_config, config, net, s)
 
 
 def greedy_action(q: jax.Array) -> jax.Array:
@@ -381,30 +418,7 @@ def _fit_sample(ran_config: ran.RANConfig, config: QConfig, net: QNet, s: jax.Ar
                 action: jax.Array, target: jax.Array) -> tuple[QNet, LearnInfo]:
     """The network's step toward Q^t(s, a) (eqs. 6-10 for a RAN; one optax step for an MLP;
     one LMS step of the tiles or the poly features)."""
-    if config.approximator in ("mlp", "tiles", "poly"):
-        joint = config.q_form == "joint"
-        x = _joint_inputs(config, s, jnp.float32)[action] if joint else s
-        head = 0 if joint else action
-        if config.approximator == "mlp":
-            net, err = mlp_q.update(net, x, target, head, config.mlp_optimizer, config.mlp_lr)
-        elif config.approximator == "poly":
-            net, err = poly_q.update(net, x, target, head, config.poly_lr, config.poly_degree)
-        else:
-            net, err = tiles.update(tile_config(config, x.shape[-1]), net, x, target, head,
-                                    config.tile_lr)
-        no = jnp.zeros((), bool)
-        return net, LearnInfo(td_error=err, target=target, inserted=no, refused=no)
-    if config.q_form == "per_action":  # only action a's network sees the sample
-        one = jax.tree.map(lambda leaf: leaf[action], net)
-        one, info = ran.update(ran_config, one, s.astype(one.centers.dtype), target)
-        net = jax.tree.map(lambda leaf, new: leaf.at[action].set(new), net, one)
-    else:
-        u = action_features(config)[action].astype(net.centers.dtype)
-        x = jnp.concatenate([s.astype(net.centers.dtype), u[None]])
-        net, info = ran.update(ran_config, net, x, target)
-    return net, LearnInfo(
-        td_error=info.error, target=target, inserted=info.inserted, refused=info.refused
-    )
+    return learner_of(config).fit(ran_config, config, net, s, action, target)
 
 
 def learn(
@@ -439,6 +453,10 @@ def learn(
         k steps, ``decision_period``).
     """
     discount = config.gamma if discount is None else discount
+    observe = learner_of(config).observe
+    if observe is not None:  # a learner of whole transitions bootstraps itself
+        return observe(ran_config, config, net, s, action, reward * config.reward_scale,
+                       s_next, jnp.where(terminal, 0.0, discount))
     if config.double:
         return _learn_double(ran_config, config, net, s, action, reward, s_next, terminal,
                              bounds, key, discount)
@@ -492,11 +510,7 @@ def advance(ran_config: ran.RANConfig, config: QConfig, net: QNet) -> QNet:
     """Ticks the RAN decay schedules of eq. (11) once (``decay_unit="external"``); every net."""
     if config.double:
         return jax.vmap(lambda n: advance(ran_config, _single(config), n))(net)
-    if config.approximator != "ran":
-        return net
-    if config.q_form == "per_action":
-        return jax.vmap(lambda n: ran.advance(ran_config, n))(net)
-    return ran.advance(ran_config, net)
+    return learner_of(config).advance(ran_config, config, net)
 
 
 def net_stats(config: QConfig, net: QNet) -> NetStats:
@@ -509,12 +523,7 @@ def net_stats(config: QConfig, net: QNet) -> NetStats:
         both = jax.vmap(lambda n: net_stats(_single(config), n))(net)
         return NetStats(jnp.sum(both.neurons).astype(jnp.int32),
                         jnp.sum(both.examples).astype(jnp.int32), jnp.any(both.saturated))
-    if config.approximator != "ran":
-        return NetStats(jnp.zeros((), jnp.int32), net.n_updates, jnp.zeros((), bool))
-    if config.q_form == "joint":
-        return NetStats(net.count, net.n_updates, net.saturated)
-    return NetStats(jnp.sum(net.count).astype(jnp.int32),
-                    jnp.sum(net.n_updates).astype(jnp.int32), jnp.any(net.saturated))
+    return learner_of(config).stats(config, net)
 
 
 def _geometric_sum(r: jax.Array, q: jax.Array) -> jax.Array:

@@ -263,9 +263,9 @@ def health_lines(summary: list[dict[str, Any]]) -> list[str]:
             where = f"condition {cond['condition']}: " if len(summary) > 1 else ""
             lines.append(
                 f"health: {where}{'; '.join(flagged)} (returns lie in "
-                f"{bracket(train['health_return_bounds'], 3)}). For the faithful Q-RAN this is "
-                "its known failure (README, 'The result'); what each flag means: "
-                "docs/outputs.md, 'health'.")
+                f"{bracket(train['health_return_bounds'], 3)}). For the faithful Q-RAN "
+                "(approximator 'ran') this is its known failure (README, 'The result'); what "
+                "each flag means: docs/outputs.md, 'health'.")
     return lines
 
 

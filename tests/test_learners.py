@@ -1,0 +1,149 @@
+"""The learner protocol (learn/learner.py) and its learners beside the RAN (learn/approximators.py):
+the registry, and recursive least-squares TD against float64 NumPy references."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qran_jax import cli
+from qran_jax.learn import approximators, batch, qlearning, ran
+from qran_jax.learn import features as feat
+
+RAN = ran.RANConfig(capacity=8, input_dim=3)
+RLS_Q = qlearning.QConfig(approximator="rls", q_form="per_action", rls_ridge=1e-2)
+
+
+def test_every_approximator_is_one_learner_of_the_registry():
+    assert set(qlearning.APPROXIMATORS) == set(qlearning.LEARNERS)
+    for name, lrn in qlearning.LEARNERS.items():
+        assert (lrn.fit is None) != (lrn.observe is None), name  # one kind of step
+
+
+def _transitions(n: int, seed: int, terminal: bool) -> batch.Transitions:
+    rng = np.random.default_rng(seed)
+    s, s_next = rng.uniform(size=(n, 2)), rng.uniform(size=(n, 2))
+    disc = np.zeros(n) if terminal else np.where(rng.uniform(size=n) < 0.2, 0.0, 0.99)
+    return batch.Transitions(
+        s=jnp.asarray(s, jnp.float32), a=jnp.asarray(rng.integers(0, 2, n), jnp.int32),
+        reward=jnp.asarray(rng.normal(size=n), jnp.float32), discount=jnp.asarray(disc,
+                                                                                  jnp.float32),
+        s_next=jnp.asarray(s_next, jnp.float32), prior_next=jnp.zeros(n, jnp.int32),
+        ret=jnp.zeros(n, jnp.float32), mask=jnp.ones(n, bool))
+
+
+def _phi(s: np.ndarray, a: int) -> np.ndarray:
+    """poly degree 1 per action in float64: e_a x [1, 2 s - 1]."""
+    out = np.zeros(6)
+    out[3 * a: 3 * a + 3] = [1.0, *(2.0 * s - 1.0)]
+    return out
+
+
+def _numpy_rls(data: batch.Transitions, ridge: float) -> np.ndarray:
+    """Bradtke and Barto's recursive LSTD of the greedy policy, float64, one row at a time."""
+    inv, b = np.eye(6) / ridge, np.zeros(6)
+    for s, a, r, d, s2 in zip(*(np.asarray(x, np.float64) for x in (
+            data.s, data.a, data.reward, data.discount, data.s_next)), strict=True):
+        x = _phi(s, int(a))
+        theta = inv @ b
+        nxt = max((_phi(s2, u) for u in (0, 1)), key=lambda f: f @ theta)  # ties: the first
+        u = x - d * nxt
+        inv = inv - np.outer(inv @ x, u @ inv) / (1.0 + u @ inv @ x)
+        b = b + r * x
+    return inv @ b
+
+
+def _through_learn(data: batch.Transitions, config: qlearning.QConfig) -> jax.Array:
+    """The transitions through ``qlearning.learn``, one after another, as the engine steps."""
+    net = qlearning.init_net(RAN, config, jax.random.key(0), 2)
+
+    def step(net, row):
+        s, a, r, d, s2 = row
+        net, _ = qlearning.learn(RAN, config, net, s, a, r, s2, d == 0.0, discount=d)
+        return net, None
+
+    net = jax.lax.scan(step, net, (data.s, data.a, data.reward, data.discount, data.s_next))[0]
+    return net.rls.inv @ net.rls.b
+
+
+def test_rls_in_order_equals_a_float64_numpy_recursion():
+    data = _transitions(60, seed=1, terminal=False)
+    want = _numpy_rls(data, RLS_Q.rls_ridge)
+    np.testing.assert_allclose(_through_learn(data, RLS_Q), want, rtol=2e-3, atol=2e-4)
+    cfg = approximators.rls_features(RLS_Q, 2)
+    np.testing.assert_allclose(batch.rls_q(cfg, data, RLS_Q.rls_ridge), want, rtol=2e-3,
+                               atol=2e-4)
+
+
+def test_rls_on_terminal_transitions_is_the_ridge_solve_lstd_gives():
+    """With every s' terminal there is no bootstrap: RLS, LSTD and ridge regression agree."""
+    data = _transitions(40, seed=2, terminal=True)
+    phi = np.stack([_phi(np.asarray(s, np.float64), int(a)) for s, a in zip(data.s, data.a,
+                                                                             strict=True)])
+    ridge = RLS_Q.rls_ridge
+    want = np.linalg.solve(phi.T @ phi + ridge * np.eye(6),
+                           phi.T @ np.asarray(data.reward, np.float64))
+    np.testing.assert_allclose(_through_learn(data, RLS_Q), want, rtol=1e-3, atol=1e-4)
+    lstd = batch.lstdq(approximators.rls_features(RLS_Q, 2), data, ridge,
+                       lambda c, rows: batch.greedy_next(c, rows, jnp.zeros(6)))
+    np.testing.assert_allclose(lstd, want, rtol=1e-3, atol=1e-4)
+
+
+def test_rls_q_values_and_stats():
+    net = qlearning.init_net(RAN, RLS_Q, jax.random.key(0), 2)
+    s = jnp.asarray([0.3, 0.8])
+    np.testing.assert_array_equal(qlearning.q_values(RAN, net, RLS_Q, s), [0.0, 0.0])
+    net, info = qlearning.learn(RAN, RLS_Q, net, s, jnp.asarray(1), jnp.asarray(1.0), s,
+                                jnp.asarray(True))
+    assert float(info.td_error) == 1.0 and not bool(info.inserted)
+    q = qlearning.q_values(RAN, net, RLS_Q, s)
+    theta = net.rls.inv @ net.rls.b
+    np.testing.assert_allclose(q, feat.all_q_features(approximators.rls_features(RLS_Q, 2), s)
+                               @ theta, rtol=1e-6)
+    assert float(q[1]) > 0.9 and float(q[0]) == 0.0  # action 1's weights alone moved
+    stats = qlearning.net_stats(RLS_Q, net)
+    assert int(stats.neurons) == 6 and int(stats.examples) == 1
+
+
+@pytest.mark.parametrize("extra, says", [
+    (["qlearning.q_form='joint'"], "[qlearning] q_form = 'joint': approximator = 'rls' has one "
+     "weight vector per action; allowed with it: 'per_action'"),
+    (["qlearning.q_form='per_action'", "qlearning.double=true"], "[qlearning] double = True: a "
+     "variant of eq. (5)'s target, and approximator = 'rls' learns whole transitions"),
+])
+def test_rls_refuses_what_does_not_apply(extra, says, capsys):
+    args = ["run", "configs/quickstart.toml", "--set", "qlearning.approximator='rls'"]
+    for item in extra:
+        args += ["--set", item]
+    assert cli.main(args) == 2
+    assert says in capsys.readouterr().err
+
+
+def test_rls_features_follow_the_config():
+    cfg = approximators.rls_features(dataclasses.replace(RLS_Q, features="grid"), 2)
+    assert cfg.kind == "grid" and cfg.n_actions == 2 and feat.n_features(cfg) == 2 * 15**2
+
+
+def test_the_engine_trains_rls_and_its_replay_reads_the_saved_net(tmp_path):
+    """`qran run` with approximator = "rls": the engine's own loop, metrics with the basis size
+    as its neurons, and the saved net of a trajectory seed replays the run's episode."""
+    from conftest import QUICK, TINY_RENDER
+
+    from qran_jax.run import results
+    from qran_jax.viz import replay
+
+    out = tmp_path / "rls"
+    args = ["run", QUICK, *TINY_RENDER, "--set", "qlearning.approximator='rls'", "--set",
+            "qlearning.q_form='per_action'", "--out", str(out)]
+    assert cli.main(args) == 0
+    run = results.load_run(out)
+    assert np.all(run.arrays["train_neurons"] == 6)  # D = 2 actions x [1, alpha, beta]
+    assert np.all(run.arrays["train_examples"][..., -1] > 0)
+    source = replay.load_source(out)
+    checked = replay.replay_checked(source, replay.choose(source, "qran", 0, 0, 0), "saved")
+    recorded = int(run.arrays["eval_qran_steps"][0, 0, 0])
+    assert checked.episode.steps == recorded
