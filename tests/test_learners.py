@@ -147,3 +147,28 @@ def test_the_engine_trains_rls_and_its_replay_reads_the_saved_net(tmp_path):
     checked = replay.replay_checked(source, replay.choose(source, "qran", 0, 0, 0), "saved")
     recorded = int(run.arrays["eval_qran_steps"][0, 0, 0])
     assert checked.episode.steps == recorded
+
+
+def test_behaviour_after_switches_eq3_to_the_learners_greedy_action_from_that_episode():
+    """The first ``behaviour_after`` episodes are the prior's (bit for bit those of a run that
+    never switches); the episodes after act on the learned Q and go otherwise."""
+    from conftest import QUICK
+
+    from qran_jax.run import config as cfg_mod
+    from qran_jax.run import engine
+
+    sets = ["experiment.seeds=2", "experiment.train_episodes=4", "experiment.eval_poses=1",
+            "experiment.trajectory_seeds=2", "env.t_max=80", "env.sensing='ideal'",
+            "experiment.chunk_steps=320", "qlearning.approximator='rls'",
+            "qlearning.q_form='per_action'", "qlearning.epsilon0=0.0"]
+
+    def train(after: int):
+        res = engine.run(cfg_mod.load(QUICK, [*sets, f"qlearning.behaviour_after={after}"]),
+                         progress=False)
+        return np.asarray(res.train.ret[0]), np.asarray(res.nets[0][0].rls.b)  # [S, E], [T, D]
+
+    never, late, switched = train(0), train(4), train(2)
+    for a, b in zip(never, late, strict=True):
+        np.testing.assert_array_equal(a, b)  # no switch within the 4 episodes: the same bits
+    np.testing.assert_array_equal(never[0][:, :2], switched[0][:, :2])  # the prior's two
+    assert not np.array_equal(never[1], switched[1])  # then its own actions: other data

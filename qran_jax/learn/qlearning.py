@@ -108,6 +108,10 @@ class QConfig:
         state with the discounted reward sum of its steps and gamma^k in the target (k steps
         taken, fewer if the episode ends), and the greedy controllers hold their choice K
         steps too. 1 is the paper (static).
+      behaviour_after: beyond the paper (learning from its own episodes): after this many
+        training episodes the behaviour of eq. (3) takes the learner's greedy action instead of
+        the prior's (still random at rate epsilon): epsilon-greedy on the learned Q. 0 never
+        switches (the paper; static).
       fallback_margin: the margin of the evaluated controller "qran_fallback" (a conservative
         greedy that falls back on the prior: the prior's action unless another action's Q
         exceeds the prior action's by more than this), in units of Q.
@@ -140,6 +144,7 @@ class QConfig:
     clip_targets: bool = False
     double: bool = False
     decision_period: int = 1
+    behaviour_after: int = 0
     fallback_margin: float = 0.01
 
     def __post_init__(self) -> None:
@@ -178,6 +183,7 @@ class QConfig:
         check_range(own, "advantage", self.advantage, 0.0, 1.0)
         check_range(own, "fallback_margin", self.fallback_margin, 0.0, 1e6)
         check_int(own, "decision_period", self.decision_period, 1, 1000)
+        check_int(own, "behaviour_after", self.behaviour_after, 0)
 
     def _check_transition_learner(self) -> None:
         """A learner of whole transitions (``Learner.observe``) forms its own bootstrap: the
@@ -204,7 +210,7 @@ jax.tree_util.register_dataclass(
                  "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "features",
                  "advantage",
                  "clip_targets",
-                 "double", "decision_period"],
+                 "double", "decision_period", "behaviour_after"],
 )
 
 

@@ -185,6 +185,15 @@ def _prior_action(cond: Condition, prior_net, obs, q: jax.Array) -> jax.Array:
     return task_of(cond).nearest(v, jnp.asarray(cond.q.actions))
 
 
+def _behaviour_choice(cond: Condition, agent: Agent, q: jax.Array) -> jax.Array:
+    """Eq. (3)'s non-random action: the prior's, or after ``behaviour_after`` episodes (beyond
+    the paper: learning from its own episodes) the learner's greedy one."""
+    prior = _prior_action(cond, agent.prior_net, agent.obs, q)
+    if cond.q.behaviour_after == 0:  # never: the paper (static, so nothing more is computed)
+        return prior
+    return jnp.where(agent.episode >= cond.q.behaviour_after, qlearning.greedy_action(q), prior)
+
+
 def _log_episode(agent: Agent, done, success, stats: qlearning.NetStats,
                  n_episodes: int) -> EpisodeLog:
     """Writes the finished episode's record at index ``agent.episode`` (nothing if not done)."""
@@ -256,9 +265,8 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
     q = qlearning.q_values(c.ran, agent.net, c.q, s)
     n_eps = agent.episode if c.q.epsilon_unit == "episode" else agent.steps
     eps = qlearning.exploration_rate(c.q, n_eps)
-    a = qlearning.behaviour_action(
-        k_act, _prior_action(c, agent.prior_net, agent.obs, q), eps, len(c.q.actions)
-    )
+    a = qlearning.behaviour_action(k_act, _behaviour_choice(c, agent, q), eps,
+                                   len(c.q.actions))
     option = agent.option
     if c.q.decision_period > 1:
         a, option = option_action(c, option, a, s)
