@@ -192,3 +192,25 @@ def test_engine_writes_health_arrays_and_counts_failures():
     for flag in results.HEALTH_FLAGS:
         assert train[f"health_{flag}_flagged_fraction"] == pytest.approx(
             arrays[f"health_flag_{flag}"].mean())
+
+
+def test_a_tiny_runs_printed_summary(tiny_run, capsys):
+    """What `qran run` prints at its end, for a real (tiny) run: the table with each value and
+    its interval in the same decimals, a plain line per controller, the health sentence."""
+    import json
+
+    from qran_jax.base import numfmt
+
+    summary = json.loads((tiny_run / "summary.json").read_text())
+    lines = results.console_table(summary).splitlines()
+    ev = summary[0]["eval"]["qran"]
+    row = next(ln for ln in lines if ln.split()[1:2] == ["qran"])
+    assert numfmt.value_ci(ev["success_rate"], ev["success_ci95"]) in row
+    plain = [ln for ln in lines if ln.startswith("qran: reached the goal in ")]
+    assert len(plain) == 1 and f"of its {ev['episodes']} evaluation episodes" in plain[0]
+    flagged = any((summary[0]["train"].get(f"health_{n}_flagged_fraction") or 0) > 0
+                  for n in results.HEALTH_FLAGS)
+    health = [ln for ln in lines if ln.startswith("health: ")]
+    assert len(health) == int(flagged)
+    if flagged:
+        assert health[0].endswith("what each flag means: docs/outputs.md, 'health'.")
