@@ -86,6 +86,13 @@ def _run(args: argparse.Namespace) -> int:
               f"{_one_line(Path(args.config).stem)}` runs its parts)",
               file=sys.stderr)
     out, saver = _checkpointing(args, config.to_dict())
+    if config.experiment.eval_at and saver is not None:
+        if args.resume:
+            raise UsageError("--resume: a run with experiment.eval_at writes no checkpoints "
+                             "(learning curves are not checkpointed yet); start it over")
+        saver = None
+        print("qran: note: experiment.eval_at: this run writes no checkpoints (learning curves "
+              "are not checkpointed yet)", file=sys.stderr)
     if out.exists() and not args.force:
         raise UsageError(f"output directory {out} exists; pass --force to replace it")
     res = engine.run(config, progress=not args.quiet, saver=saver)
@@ -172,8 +179,8 @@ def _report_divergence(summary: list[dict], out) -> int:
     return 3
 
 
-# `qran plot --figure` choices (plots.FIGURES; tests/test_report.py checks that they agree)
-FIGURES = ("learning", "neurons", "trajectories", "profiles", "policy", "sweep")
+# `qran plot --figure` choices: plots.FIGURES and curves.FIGURE (tests/test_report.py checks)
+FIGURES = ("learning", "neurons", "trajectories", "profiles", "policy", "sweep", "curve")
 CHECKPOINT_EVERY = 20  # `qran run --checkpoint-every` default, in training chunks
 
 
@@ -181,11 +188,12 @@ def _plot(args: argparse.Namespace) -> int:
     """Draws a figure of a finished run from RUN_DIR/metrics.npz and RUN_DIR/config.json."""
     from pathlib import Path
 
-    from qran_jax.viz import plots
+    from qran_jax.viz import curves, plots
 
     run_dir = Path(args.run_dir)
     try:
-        fig = plots.draw(run_dir, args.figure, args.condition)
+        fig = (curves.draw(run_dir, args.condition) if args.figure == curves.FIGURE
+               else plots.draw(run_dir, args.figure, args.condition))
     except plots.PlotError as err:
         raise UsageError(str(err)) from None
     out = plots.save(fig, args.out or run_dir / "figures" / f"{args.figure}.png")
@@ -415,7 +423,8 @@ def _parser() -> argparse.ArgumentParser:
                       help="(default learning) learning: curves per episode; neurons: neurons and examples; "
                       "trajectories: x, y of the evaluations; profiles: alpha, beta, v_rot and "
                       "chattering; policy: greedy action and Q difference over (alpha_hat, "
-                      "beta_hat); sweep: success against each swept field")
+                      "beta_hat); sweep: success against each swept field; curve: greedy "
+                      "success and steps against training episodes (experiment.eval_at)")
     plot.add_argument("--condition", type=int, default=0, help="condition index (default 0)")
     plot.add_argument("--out", help="image file (default RUN_DIR/figures/<figure>.png)")
     plot.set_defaults(func=_plot)

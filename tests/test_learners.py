@@ -172,3 +172,54 @@ def test_behaviour_after_switches_eq3_to_the_learners_greedy_action_from_that_ep
         np.testing.assert_array_equal(a, b)  # no switch within the 4 episodes: the same bits
     np.testing.assert_array_equal(never[0][:, :2], switched[0][:, :2])  # the prior's two
     assert not np.array_equal(never[1], switched[1])  # then its own actions: other data
+
+
+def test_learning_curves_evaluate_at_the_points_and_change_no_number(tmp_path, capsys):
+    """``experiment.eval_at``: the learned controller evaluated after 2 and 4 episodes, every
+    agent waiting there; training and the final evaluation equal a run without the points."""
+    from conftest import QUICK
+
+    from qran_jax.run import config as cfg_mod
+    from qran_jax.run import engine, results
+    from qran_jax.viz import curves
+
+    sets = ["experiment.seeds=3", "experiment.train_episodes=6", "experiment.eval_poses=2",
+            "experiment.trajectory_seeds=1", "env.t_max=120", "experiment.chunk_steps=100",
+            "ran.capacity=32"]
+    plain = engine.run(cfg_mod.load(QUICK, sets), progress=False)
+    curved = engine.run(cfg_mod.load(QUICK, [*sets, "experiment.eval_at=[2, 4]"]),
+                        progress=False)
+    for a, b in zip(plain.train, curved.train, strict=True):
+        np.testing.assert_array_equal(a, b)
+    for c in plain.eval:
+        for a, b in zip(plain.eval[c], curved.eval[c], strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert plain.curves is None and set(curved.curves) == {"qran"}  # linear does not learn
+    assert np.asarray(curved.curves["qran"].success).shape == (1, 3, 2, 2)
+    # through the CLI: metrics.npz, the figure, and no checkpoints (said once)
+    out = tmp_path / "curve"
+    args = ["run", QUICK, "--out", str(out), *[x for s in sets for x in ("--set", s)],
+            "--set", "experiment.eval_at=[2, 4]"]
+    assert cli.main(args) == 0
+    assert "this run writes no checkpoints" in capsys.readouterr().err
+    run = results.load_run(out)
+    np.testing.assert_array_equal(run.arrays["curve_qran_success"], curved.curves["qran"].success)
+    fig = curves.draw(out)
+    assert len(fig.axes) == 3 and fig.axes[0].lines[0].get_xdata().tolist() == [2, 4, 6]
+    plain_dir = tmp_path / "plain"
+    assert cli.main(["run", QUICK, "--out", str(plain_dir),
+                     *[x for s in sets for x in ("--set", s)]]) == 0
+    assert cli.main(["plot", str(plain_dir), "--figure", "curve"]) == 2
+    assert "no learning curve: run it with experiment.eval_at" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value, says", [
+    ("[4, 2]", "[experiment] eval_at = [4, 2]: not increasing"),
+    ("[0]", "[experiment] eval_at = 0: out of range; allowed: 1..5"),
+    ("[6]", "[experiment] eval_at = 6: out of range; allowed: 1..5"),
+])
+def test_eval_at_refuses_points_outside_training(value, says, capsys):
+    args = ["run", "configs/quickstart.toml", "--set", "experiment.train_episodes=6",
+            "--set", f"experiment.eval_at={value}"]
+    assert cli.main(args) == 2
+    assert says in capsys.readouterr().err

@@ -128,7 +128,9 @@ def test_figure_functions_label_their_axes(fixture_runs):
 
 
 def test_cli_figures_are_the_plot_functions():
-    assert cli.FIGURES == plots.FIGURES
+    from qran_jax.viz import curves
+
+    assert (*plots.FIGURES, curves.FIGURE) == cli.FIGURES
 
 
 @pytest.mark.parametrize("figure", plots.FIGURES)

@@ -250,8 +250,11 @@ def reset_done(setup: Setup, agent: Agent, pending: PendingReset) -> Agent:
     return agent._replace(obs=obs, env_state=env_state)
 
 
-def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, PendingReset]:
-    """Steps 1-11 of Section III for one agent step, the env left where the episode ended.
+def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None = None
+            ) -> tuple[Agent, PendingReset]:
+    """Steps 1-11 of Section III for one agent step, the env left where the episode ended;
+    frozen after ``limit`` episodes (``n_episodes``, the log's length, if None: a learning
+    curve's evaluation point makes every agent wait there).
 
     Returns:
       The agent after the step (its ``obs`` and ``env_state`` those the step ended on) and the
@@ -293,7 +296,7 @@ def advance(setup: Setup, agent: Agent, n_episodes: int) -> tuple[Agent, Pending
                          info["goal"], qlearning.net_stats(c.q, net), n_episodes),
         health=health, option=option,
     )
-    active = agent.episode < n_episodes
+    active = agent.episode < (n_episodes if limit is None else limit)
     # A frozen agent's episode index is out of range, so its log write was dropped already:
     # selecting the [n_episodes] buffers too would cost O(n_episodes) per step.
     kept = jax.tree.map(lambda n, o: jnp.where(active, n, o), new._replace(log=None),
@@ -368,6 +371,15 @@ def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) 
     return prior_action_value(c, prior_net, obs, which)
 
 
+LEARNED = ("qran", FALLBACK)  # the controllers that act on the learned Q
+
+
+def curve_controllers(controllers: Sequence[str]) -> tuple[str, ...]:
+    """The controllers of ``controllers`` a learning curve follows: those that act on the
+    learned Q (``LEARNED``); the others do not change with training."""
+    return tuple(c for c in controllers if c in LEARNED)
+
+
 def program_names(controllers: Sequence[str], prior: str) -> tuple[str, ...]:
     """The controllers an evaluation program switches over (``chosen_action``'s ``names``):
     ``controllers`` and those every run of ``prior`` has ("qran", the prior and its
@@ -392,7 +404,7 @@ def held_action(v: jax.Array, held: jax.Array, left: jax.Array, names: tuple[str
     held one, the command held, the steps it is held for yet). Others act every step."""
     if period <= 1:
         return v, held, left
-    holds = jnp.asarray([n in ("qran", FALLBACK) for n in names])[index]
+    holds = jnp.asarray([n in LEARNED for n in names])[index]
     keep_held = holds & (left > 0)
     v = jnp.where(keep_held, held.astype(v.dtype), v)
     left = jnp.where(holds, jnp.where(keep_held, left - 1, period - 1), 0)

@@ -78,6 +78,11 @@ class ExperimentConfig:
         from the start. The numbers are those of full buffers up to float rounding: XLA rounds
         some sums differently at different buffer sizes, as it does at different batch sizes
         (README, "Reproducibility"), and the slots follow the batch's largest net.
+      eval_at: training episodes after which the learner's greedy controllers (those of
+        ``controllers`` that act on the learned Q: "qran", "qran_fallback") are also evaluated
+        on the shared poses, for learning curves (metrics.npz ``curve_*``); each in
+        1..train_episodes - 1, increasing (the end of training is always evaluated). Every agent
+        waits at each point until all have reached it, which changes no number of the run.
     """
 
     name: str = "experiment"
@@ -89,6 +94,7 @@ class ExperimentConfig:
     chunk_steps: int = 2000
     trajectory_seeds: int = 4
     start_capacity: int = 64
+    eval_at: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         own = "ExperimentConfig"
@@ -99,6 +105,11 @@ class ExperimentConfig:
         check_int(own, "chunk_steps", self.chunk_steps, 1)
         check_int(own, "trajectory_seeds", self.trajectory_seeds, 0)
         check_int(own, "start_capacity", self.start_capacity, 0)
+        for e in self.eval_at:
+            check_int(own, "eval_at", e, 1, max(1, self.train_episodes - 1))
+        if list(self.eval_at) != sorted(set(self.eval_at)):
+            raise ValueError(f"eval_at = {list(self.eval_at)}: not increasing; allowed: "
+                             "increasing episode counts")
         if not self.controllers:
             raise ValueError(f"controllers = []: empty; allowed: {', '.join(CONTROLLERS)}")
         for name in self.controllers:

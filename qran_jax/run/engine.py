@@ -20,7 +20,7 @@ import dataclasses
 import functools
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
@@ -38,6 +38,7 @@ from qran_jax.run.agent import (
     Setup,
     advance,
     condition_of,
+    curve_controllers,
     eval_start,
     eval_step,
     init_agent,
@@ -117,8 +118,10 @@ def reset_batch(setups: Setup, agents: Agent, pending: PendingReset) -> Agent:
 
 
 @cpu_tuning.jit(static_argnames=("n_steps", "n_episodes"), donate_argnames="agents")
-def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> Agent:
-    """``n_steps`` of ``agent.train_step`` for every agent; ``agents`` is donated.
+def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int,
+                limit: jax.Array | None = None) -> Agent:
+    """``n_steps`` of ``agent.train_step`` for every agent; ``agents`` is donated. ``limit``:
+    the episodes after which an agent waits (a learning curve's point; None: ``n_episodes``).
 
     The step is ``agent.advance`` over the batch, then ``reset_batch``: ``agent.train_step``
     scanned per agent (up to XLA's rounding: it fuses the two programs differently), with resets
@@ -128,7 +131,7 @@ def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int) -> 
         keyed = with_keys(setups)
 
         def body(a: Agent, _) -> tuple[Agent, None]:
-            a, pending = jax.vmap(lambda s, x: advance(s, x, n_episodes))(keyed, a)
+            a, pending = jax.vmap(lambda s, x: advance(s, x, n_episodes, limit))(keyed, a)
             return reset_batch(keyed, a, pending), None
 
         return jax.lax.scan(body, agents, None, length=n_steps)[0]
@@ -297,6 +300,7 @@ class GroupResult(NamedTuple):
     trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
     probe: dict[str, np.ndarray]
     nets: tuple[Any, Any]
+    curves: dict[str, Outcome] | None = None  # controller -> [agents, K, P] (``eval_at``)
 
 
 class Results(NamedTuple):
@@ -314,7 +318,9 @@ class Results(NamedTuple):
         ``health_<name>`` [C, S] for each of ``HEALTH_NAMES``;
       ``nets``: per condition, the (Q-network, supervised net) pytrees of its T trajectory
         seeds, [T, ...] leaves in full slots (a list: compile groups may differ in structure);
-      ``traj_fields``: the names of the F trajectory columns (the task's).
+      ``traj_fields``: the names of the F trajectory columns (the task's);
+      ``curves``: with ``experiment.eval_at`` (K points), each learned controller's
+        ``Outcome`` of [C, S, K, P] arrays after that many training episodes; else None.
     """
 
     train: EpisodeLog
@@ -324,6 +330,7 @@ class Results(NamedTuple):
     probe: dict[str, np.ndarray]
     nets: list[tuple[Any, Any]]
     traj_fields: tuple[str, ...]
+    curves: dict[str, Outcome] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -368,10 +375,15 @@ class Program:
         """Fresh agents for the group's (sharded) ``setups``."""
         return init_batch(setups, self.experiment.train_episodes, group.needs_supervised)
 
-    def chunk(self, setups: Setup, agents: Agent) -> Agent:
-        """One compiled training chunk of ``experiment.chunk_steps`` (``agents`` is donated)."""
-        return chunk_batch(setups, agents, self.experiment.chunk_steps,
-                           self.experiment.train_episodes)
+    def chunk(self, setups: Setup, agents: Agent, until: int | None = None) -> Agent:
+        """One compiled training chunk of ``experiment.chunk_steps`` (``agents`` is donated);
+        with ``experiment.eval_at`` the agents wait after ``until`` episodes (a traced limit:
+        one program for every point)."""
+        exp = self.experiment
+        if not exp.eval_at:
+            return chunk_batch(setups, agents, exp.chunk_steps, exp.train_episodes)
+        limit = jnp.int32(exp.train_episodes if until is None else until)
+        return chunk_batch(setups, agents, exp.chunk_steps, exp.train_episodes, limit)
 
     @property
     def needs_x64(self) -> bool:
@@ -398,7 +410,8 @@ class Program:
     def train(self, group: Group, setups: Setup,
               progress: Callable[[int, int], None] | None = None,
               start: tuple[int, Agent] | None = None,
-              on_chunk: Callable[[int, Agent], None] | None = None) -> Agent:
+              on_chunk: Callable[[int, Agent], None] | None = None,
+              until: int | None = None) -> Agent:
         """Initializes and trains the group's agents until every one has finished its episodes.
 
         With ``experiment.start_capacity`` > 0 the Q-RANs train in padded buffers of that many
@@ -412,16 +425,18 @@ class Program:
           start: (chunks already run, the agents after them) to continue from, e.g. a
             checkpoint (``restore``), instead of fresh agents.
           on_chunk: called with (chunks run, agents) after every chunk (checkpoints).
+          until: train only until every agent has finished this many episodes (a learning
+            curve's point, ``experiment.eval_at``); None: all of them.
         """
         self._check_x64()
         exp, n_real = self.experiment, len(group.conditions) * self.experiment.seeds
-        n_ep = exp.train_episodes
+        n_ep = exp.train_episodes if until is None else until
         first, agents = start if start is not None else (0, self.init(group, setups))
         agents = self._fit_slots(group, agents)
         for i in range(first, self.max_chunks(group)):
             if n_ep == 0 or np.asarray(agents.episode)[:n_real].min() >= n_ep:
                 break
-            agents = self.grow_chunk(group, setups, agents)
+            agents = self.grow_chunk(group, setups, agents, until)
             if progress is not None:
                 progress(int(np.minimum(np.asarray(agents.episode)[:n_real], n_ep).sum()),
                          int(np.asarray(agents.steps)[:n_real].sum()))
@@ -429,7 +444,8 @@ class Program:
                 on_chunk(i + 1, agents)
         return agents
 
-    def grow_chunk(self, group: Group, setups: Setup, agents: Agent) -> Agent:
+    def grow_chunk(self, group: Group, setups: Setup, agents: Agent,
+                   until: int | None = None) -> Agent:
         """``chunk`` in working slots for the agents' counts (``working_slots``).
 
         A chunk in which some net would grow past its slots (its ``count`` exceeds them: the
@@ -442,12 +458,12 @@ class Program:
         agents = self._fit_slots(group, agents)
         slots = _slots(agents.net)
         while slots is not None and slots < cap:
-            trained = self.chunk(setups, jax.tree.map(jnp.copy, agents))  # keep ours: no donation
+            trained = self.chunk(setups, jax.tree.map(jnp.copy, agents), until)  # no donation
             if _max_count(trained.net) <= slots:
                 return trained
             slots = min(2 * slots, cap)
             agents = agents._replace(net=ran.resize(agents.net, slots))
-        return self.chunk(setups, agents)
+        return self.chunk(setups, agents, until)
 
     def _fit_slots(self, group: Group, agents: Agent) -> Agent:
         """The agents with every RAN in the working slots for its counts (``working_slots``)."""
@@ -504,8 +520,10 @@ class Program:
         saver.group_trained(index, ran[0], real_rows(agents))
         return agents
 
-    def evaluate(self, group: Group, setups: Setup, agents: Agent):
-        """Greedy evaluation of each named controller on the shared poses, for every agent.
+    def evaluate(self, group: Group, setups: Setup, agents: Agent,
+                 controllers: Sequence[str] | None = None):
+        """Greedy evaluation of each named controller (``controllers``, by default the
+        experiment's) on the shared poses, for every agent.
 
         Outcomes are kept for all agents; trajectories only for the first ``trajectory_seeds``
         seeds of each condition (they are [t_max] long per pose).
@@ -518,7 +536,7 @@ class Program:
         rows = jnp.asarray(self._trajectory_row_ids(group))
         names = program_names(exp.controllers, group.conditions[0].q.prior)
         outcomes, trajectories = {}, {}
-        for which in exp.controllers:
+        for which in exp.controllers if controllers is None else controllers:
             out, (traj, mask) = eval_batch(setups, agents.net, agents.prior_net,
                                            jnp.int32(names.index(which)), rows, exp.eval_poses,
                                            names)
@@ -613,8 +631,15 @@ class Program:
         ``index`` (the group's position in ``groups``) and writes checkpoints as it goes.
         """
         setups = self.setups(group)
-        agents = (self.train(group, setups, progress) if saver is None
-                  else self._train_saved(index, group, setups, progress, saver))
+        curves = None
+        if self.experiment.eval_at:
+            if saver is not None:
+                raise ConfigError("[experiment] eval_at: learning curves are not checkpointed "
+                                  "yet; allowed with it: --checkpoint-every 0, no --resume")
+            agents, curves = self.train_curve(group, setups, progress)
+        else:
+            agents = (self.train(group, setups, progress) if saver is None
+                      else self._train_saved(index, group, setups, progress, saver))
         outcomes, trajectories = self.evaluate(group, setups, agents)
         # In full buffers the probe's grids are the numbers of a fixed capacity (``full_slots``),
         # and the saved nets have one shape per config, whatever the slots training grew to.
@@ -623,7 +648,25 @@ class Program:
         nets = jax.device_get(self._trajectory_rows(group, (full.net, full.prior_net)))
         n_real = len(group.conditions) * self.experiment.seeds
         log = jax.tree.map(lambda x: x[:n_real], sharding.gather(agents.log))
-        return GroupResult(log, outcomes, trajectories, probe, nets)
+        return GroupResult(log, outcomes, trajectories, probe, nets, curves)
+
+    def train_curve(self, group: Group, setups: Setup,
+                    progress: Callable[[int, int], None] | None = None
+                    ) -> tuple[Agent, dict[str, Outcome]]:
+        """``train`` with a greedy evaluation at each of ``experiment.eval_at``: the agents
+        wait there (``chunk``'s limit) until every one has reached it, are evaluated, and go on
+        from where they were. Returns the trained agents and controller -> ``Outcome`` of
+        [agents, K, P] host arrays of the learned controllers (``curve_controllers``)."""
+        agents, points = None, []
+        for until in self.experiment.eval_at:
+            agents = self.train(group, setups, progress, None if agents is None else (0, agents),
+                                until=until)
+            points.append(self.evaluate(group, setups, agents,
+                                        curve_controllers(self.experiment.controllers))[0])
+        agents = self.train(group, setups, progress, None if agents is None else (0, agents))
+        curves = {c: jax.tree.map(lambda *xs: np.stack(xs, axis=1), *(p[c] for p in points))
+                  for c in points[0]}
+        return agents, curves
 
     def reuse(self, group: Group, done: GroupResult, done_k: int) -> GroupResult:
         """The group's results cut from ``done``, a finished group of the same conditions,
@@ -650,7 +693,7 @@ class Program:
             setups = self._trajectory_rows(group, self.setups(group))
             probe.update(self._probe_rows(group, setups, nets[0], trajectories))
         return GroupResult(done.log, {c: done.outcomes[c] for c in exp.controllers},
-                           trajectories, probe, nets)
+                           trajectories, probe, nets, done.curves)
 
     def run(self, progress: bool = True, saver: Saver | None = None) -> Results:
         """Runs every group and returns ``Results`` in the order of ``labels``.
@@ -680,7 +723,7 @@ class Program:
 
 def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
     """A group's agent-major arrays cut into per-condition (log, outcomes, trajectories, probe,
-    nets)."""
+    nets, curves)."""
     k = exp.kept_seeds
     out = {}
     for j, i in enumerate(group.indices):
@@ -693,6 +736,8 @@ def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[i
              for c, (t, m) in res.trajectories.items()},
             {name: v[cut[PROBE_AXES[name]]] for name, v in res.probe.items()},
             jax.tree.map(lambda x, j=j: x[j * k:(j + 1) * k], res.nets),
+            None if res.curves is None else {
+                c: jax.tree.map(lambda x, r=rows: x[r], o) for c, o in res.curves.items()},
         )
     return out
 
@@ -711,8 +756,10 @@ def assemble(per_cond: dict[int, tuple], labels, controllers,
                     constant_values=np.nan) for o in order if "q_grid" in o[3]]
     probe = {name: np.stack(grids if name == "q_grid" else [o[3][name] for o in order])
              for name in order[0][3]}
+    curves = (None if order[0][5] is None else
+              {c: _stack([o[5][c] for o in order]) for c in order[0][5]})
     return Results(train, evals, trajs, list(labels), probe, [o[4] for o in order],
-                   traj_fields)
+                   traj_fields, curves)
 
 
 def build(config: Config) -> Program:

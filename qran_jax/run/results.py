@@ -146,6 +146,9 @@ def metrics_arrays(results: Results) -> dict[str, np.ndarray]:
     if results.probe:
         arrays.update(_probe_arrays(results.probe))
     arrays.update(net_arrays(results.nets))
+    for name, o in (results.curves or {}).items():
+        for k, v in o._asdict().items():
+            arrays[f"curve_{name}_{k}"] = np.asarray(v)
     return arrays
 
 
