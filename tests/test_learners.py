@@ -223,3 +223,34 @@ def test_eval_at_refuses_points_outside_training(value, says, capsys):
             "--set", f"experiment.eval_at={value}"]
     assert cli.main(args) == 2
     assert says in capsys.readouterr().err
+
+
+def test_export_training_carries_the_curve_points(tmp_path):
+    """`qran export --training` of a run with eval_at: the curve's success and steps on the
+    rows of the episodes it was evaluated after, equal to metrics.npz's; empty elsewhere."""
+    import csv
+
+    from conftest import QUICK
+
+    from qran_jax.run import results
+
+    out = tmp_path / "curve"
+    sets = ["experiment.seeds=2", "experiment.train_episodes=4", "experiment.eval_poses=2",
+            "experiment.trajectory_seeds=0", "env.t_max=120", "experiment.chunk_steps=100",
+            "ran.capacity=32", "experiment.eval_at=[2]"]
+    assert cli.main(["run", QUICK, "--out", str(out), *[x for s in sets for x in ("--set", s)]
+                     ]) == 0
+    assert cli.main(["export", str(out), "--training"]) == 0
+    with open(out / "training.csv", newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    a = results.load_run(out).arrays
+    for r in rows:
+        s, e = int(r["seed"]), int(r["episode"])
+        if e + 1 == 2:
+            want = a["curve_qran_success"][0, s, 0].mean()
+        elif e + 1 == 4:
+            want = a["eval_qran_success"][0, s].mean()
+        else:
+            assert r["curve_qran_success"] == "" and r["curve_qran_steps"] == ""
+            continue
+        assert float(r["curve_qran_success"]) == pytest.approx(want)

@@ -109,7 +109,9 @@ def training_rows(run: results.RunData) -> list[Row]:
 
     Columns: the swept fields, ``condition``, ``seed``, ``episode`` (0-based), then one column
     per ``training_fields`` array, named without its ``train_`` prefix (``success``, ``steps``,
-    ``ret``, ``neurons``, ...; bools as 0/1).
+    ``ret``, ``neurons``, ...; bools as 0/1); with learning curves (``experiment.eval_at``),
+    ``curve_<ctrl>_success`` and ``curve_<ctrl>_steps`` (``curve_cells``) on the rows of the
+    episodes after which the greedy controller was evaluated, empty elsewhere.
     """
     fields = training_fields(run.arrays)
     n_cond, n_seeds, n_episodes = run.arrays["train_success"].shape
@@ -120,8 +122,31 @@ def training_rows(run: results.RunData) -> list[Row]:
             for e in range(n_episodes):
                 rows.append({**lead, "seed": s, "episode": e,
                              **{k.removeprefix("train_"): cell(run.arrays[k][c, s, e])
-                                for k in fields}})
+                                for k in fields}, **curve_cells(run, c, s, e)})
     return rows
+
+
+def curve_cells(run: results.RunData, c: int, s: int, e: int) -> Row:
+    """Seed ``s``'s learning-curve evaluation after training episode ``e`` (0-based), if the
+    run evaluated there (``experiment.eval_at``, and the end of training): per learned
+    controller its success rate over the shared poses and its mean steps of the successful
+    ones ("" if none)."""
+    exp = run.experiment
+    points = [*exp.get("eval_at", ()), run.arrays["train_success"].shape[2]]
+    if len(points) == 1 or e + 1 not in points:
+        return {}
+    k = points.index(e + 1)
+    out: Row = {}
+    a = run.arrays
+    for name in (n for n in run.controllers if f"curve_{n}_success" in a):
+        if k == len(points) - 1:  # the end of training: the run's own evaluation
+            success, steps = a[f"eval_{name}_success"][c, s], a[f"eval_{name}_steps"][c, s]
+        else:
+            success, steps = a[f"curve_{name}_success"][c, s, k], a[f"curve_{name}_steps"][c, s, k]
+        success, steps = np.asarray(success, bool), np.asarray(steps)
+        out[f"curve_{name}_success"] = float(success.mean())
+        out[f"curve_{name}_steps"] = float(steps[success].mean()) if success.any() else ""
+    return out
 
 
 def columns(rows: Iterable[Row]) -> list[str]:
