@@ -27,6 +27,7 @@ case $DYN in
 esac
 [[ -n ${ONLY:-} ]] && PARTS+=(--only "$ONLY")
 NAME=r-$DYN-1024
+rm -rf "/tmp/$NAME"  # a warm machine keeps the last call's output: each call starts anew
 mkdir -p "$OUT"
 {
   nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
@@ -34,7 +35,9 @@ mkdir -p "$OUT"
   start=$(date +%s)
   timeout $(( T - 30 )) python3 -m qran_jax.cli reproduce --seeds 1024 --dynamics "$DYN" \
     "${PARTS[@]}" --out "/tmp/$NAME" --compile-cache /tmp/jax-cache
-  echo "exit status $? after $(( $(date +%s) - start )) s"
+  status=$?
+  echo "exit status $status after $(( $(date +%s) - start )) s"
+  echo "$status" > /tmp/reproduce.status
 } > "$OUT/reproduce.log" 2>&1
 tar -czf "$OUT/$NAME-report.tgz" -C /tmp --exclude=metrics.npz "$NAME" 2>> "$OUT/reproduce.log"
 (cd /tmp && find "$NAME" -name metrics.npz | sort) > /tmp/npz.list
@@ -44,3 +47,4 @@ for p in /tmp/npz.part.*; do
 done
 ls -la "$OUT" >> "$OUT/reproduce.log"
 tail -n 40 "$OUT/reproduce.log"
+exit "$(cat /tmp/reproduce.status)"  # the reproduction's own status (124: the budget)
