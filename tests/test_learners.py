@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from qran_jax import cli
-from qran_jax.learn import approximators, batch, qlearning, ran
+from qran_jax.learn import approximators, batch, qlearning, ran, ran_rls
 from qran_jax.learn import features as feat
 
 RAN = ran.RANConfig(capacity=8, input_dim=3)
@@ -254,3 +254,69 @@ def test_export_training_carries_the_curve_points(tmp_path):
             assert r["curve_qran_success"] == "" and r["curve_qran_steps"] == ""
             continue
         assert float(r["curve_qran_success"]) == pytest.approx(want)
+
+
+# Q-RAN with a global part (learn/ran_rls.py)
+RR_Q = dataclasses.replace(RLS_Q, approximator="ran_rls")
+RR_RAN = ran.RANConfig(capacity=4, input_dim=2, err_threshold=0.3, d_max=0.5, d_min=0.1)
+
+
+def test_transition_learners_are_those_with_observe():
+    assert set(qlearning.TRANSITION_LEARNERS) == {
+        n for n, lrn in qlearning.LEARNERS.items() if lrn.observe is not None}
+
+
+def test_ran_rls_without_units_is_rls_on_poly_degree_1():
+    data = _transitions(60, seed=3, terminal=False)
+    never = dataclasses.replace(RR_RAN, err_threshold=1e9)  # no unit is ever admitted
+    net = qlearning.init_net(never, RR_Q, jax.random.key(0), 2)
+
+    def step(net, row):
+        s, a, r, d, s2 = row
+        return qlearning.learn(never, RR_Q, net, s, a, r, s2, d == 0.0, discount=d)[0], None
+
+    net = jax.lax.scan(step, net, (data.s, data.a, data.reward, data.discount, data.s_next))[0]
+    assert int(net.units.count.sum()) == 0
+    theta = (net.rls.inv @ net.rls.b).reshape(2, -1)  # per action [linear 3, units 4]
+    np.testing.assert_allclose(theta[:, :3].ravel(), _through_learn(data, RLS_Q), rtol=1e-4,
+                               atol=1e-5)
+    np.testing.assert_array_equal(theta[:, 3:], 0.0)
+
+
+def test_ran_rls_admits_a_unit_exactly_where_eq9_says():
+    """|delta| > epsilon and the nearest unit of that action farther than d: a unit at s."""
+    net = qlearning.init_net(RR_RAN, RR_Q, jax.random.key(0), 2)
+    s0, far, near = jnp.asarray([0.2, 0.2]), jnp.asarray([0.9, 0.9]), jnp.asarray([0.25, 0.2])
+    done = jnp.asarray(True)
+    learn = lambda n, s, a, r: qlearning.learn(RR_RAN, RR_Q, n, s, jnp.asarray(a),  # noqa: E731
+                                               jnp.asarray(r), s, done)
+    net, info = learn(net, s0, 0, 0.2)  # |delta| = 0.2 < 0.3: no unit
+    assert not bool(info.inserted) and int(net.units.count[0]) == 0
+    net, info = learn(net, s0, 0, 1.0)  # |delta| ~ 0.99 and no unit yet: the first
+    assert bool(info.inserted) and int(net.units.count[0]) == 1
+    np.testing.assert_allclose(net.units.centers[0, 0], s0)
+    np.testing.assert_allclose(net.units.widths[0, 0], RR_RAN.kappa * RR_RAN.d_max)
+    net, info = learn(net, near, 0, -5.0)  # large error but 0.05 from the unit: not novel
+    assert not bool(info.inserted) and int(net.units.count[0]) == 1
+    ell = float(jnp.linalg.norm(far - s0))
+    assert ell > float(net.units.d[0])
+    net, info = learn(net, far, 0, -5.0)  # large and novel: the second, width kappa ell
+    assert bool(info.inserted) and int(net.units.count[0]) == 2
+    np.testing.assert_allclose(net.units.widths[0, 1], RR_RAN.kappa * ell, rtol=1e-6)
+    assert int(net.units.count[1]) == 0  # the other action's units are its own
+
+
+def test_ran_rls_over_a_growing_basis_is_the_ridge_solve_of_its_features():
+    """With every s' terminal the recursion is ridge regression over the features each sample
+    had when it came (a unit admitted later is 0 for the samples before it)."""
+    data = _transitions(50, seed=4, terminal=True)
+    net = qlearning.init_net(RR_RAN, RR_Q, jax.random.key(0), 2)
+    rows = []
+    for s, a, r in zip(data.s, data.a, data.reward, strict=True):
+        net, _ = qlearning.learn(RR_RAN, RR_Q, net, s, a, r, s, jnp.asarray(True))
+        rows.append(np.asarray(ran_rls.q_features(RR_RAN, net, s, a), np.float64))
+    assert int(net.units.count.sum()) >= 2  # the basis grew
+    phi = np.stack(rows)
+    want = np.linalg.solve(phi.T @ phi + RR_Q.rls_ridge * np.eye(phi.shape[1]),
+                           phi.T @ np.asarray(data.reward, np.float64))
+    np.testing.assert_allclose(net.rls.inv @ net.rls.b, want, rtol=2e-3, atol=2e-4)

@@ -194,7 +194,13 @@ def rls_update(cfg: feat.FeatureConfig, c: RLS, s: jax.Array, a: jax.Array, r: j
     next greedy features under the current solution theta = inv b (``live`` False: none)."""
     x = feat.q_features(cfg, s, a)
     every = feat.all_q_features(cfg, s_next)
-    x_next = every[jnp.argmax(every @ (c.inv @ c.b))]
+    return rls_step(c, x, every[jnp.argmax(every @ (c.inv @ c.b))], r, disc, live)
+
+
+def rls_step(c: RLS, x: jax.Array, x_next: jax.Array, r: jax.Array, disc: jax.Array,
+             live: jax.Array | bool = True) -> RLS:
+    """Sherman-Morrison's update of (A + ridge I)^-1 by phi (phi - discount phi')^T and of b by
+    r phi, for given features phi = ``x`` and phi' = ``x_next`` (``live`` False: none)."""
     u = x - disc * x_next
     inv_x = c.inv @ x
     denom = 1.0 + u @ inv_x

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax.base.validate import check_choice, check_int, check_range
-from qran_jax.learn import approximators, learner, mlp_q, poly_q, ran, tiles
+from qran_jax.learn import approximators, learner, mlp_q, poly_q, ran, ran_rls, tiles
 from qran_jax.learn import features as feat
 from qran_jax.learn.learner import LearnInfo, NetStats
 
@@ -36,7 +36,8 @@ TIMEOUTS = ("bootstrap", "terminal")
 Q_FORMS = ("joint", "per_action")
 # the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
 STATES = ("alpha_beta", "alpha_beta_p", "observation")
-APPROXIMATORS = ("ran", *approximators.LEARNERS)  # the learners of ``LEARNERS``
+APPROXIMATORS = ("ran", *approximators.LEARNERS, "ran_rls")  # the learners of ``LEARNERS``
+TRANSITION_LEARNERS = ("rls", "ran_rls")  # ``Learner.observe``: they bootstrap themselves
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
 RANGE_TOL = 0.01
@@ -79,7 +80,11 @@ class QConfig:
         the paper: a linear Q over the fixed ``features``, learned by recursive least-squares
         TD with ridge ``rls_ridge``, ``approximators.RLS``; features "poly" of degree 1 are the
         ladder's poly1-rls; one weight vector per action, so ``q_form = "per_action"``; the
-        target's variants (``double``, ``advantage``, ``clip_targets``) do not apply).
+        target's variants (``double``, ``advantage``, ``clip_targets``) do not apply) or
+        "ran_rls" (beyond the paper, issue 43: Q-RAN with a global part, ``ran_rls``: per
+        action a linear part on [1, alpha, beta] plus Gaussian units grown by eqs. 8-9 on the
+        TD error, every output weight by recursive least-squares TD; ``ran.capacity`` units
+        per action; the same restrictions as "rls").
       mlp_hidden: hidden layer sizes of the MLP (static).
       mlp_lr: the MLP optimizer's step size.
       mlp_optimizer: "adam" or "sgd" (optax).
@@ -188,17 +193,18 @@ class QConfig:
     def _check_transition_learner(self) -> None:
         """A learner of whole transitions (``Learner.observe``) forms its own bootstrap: the
         target's variants do not apply, and "rls" has one weight vector per action."""
-        if self.approximator != "rls":
+        if self.approximator not in TRANSITION_LEARNERS:
             return
+        name = repr(self.approximator)
         if self.q_form != "per_action":
-            raise ValueError(f"q_form = {self.q_form!r}: approximator = 'rls' has one weight "
+            raise ValueError(f"q_form = {self.q_form!r}: approximator = {name} has one weight "
                              "vector per action; allowed with it: 'per_action'")
-        for name, on in (("double", self.double), ("advantage", self.advantage > 0.0),
-                         ("clip_targets", self.clip_targets)):
+        for variant, on in (("double", self.double), ("advantage", self.advantage > 0.0),
+                            ("clip_targets", self.clip_targets)):
             if on:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: a variant of eq. (5)'s "
-                                 "target, and approximator = 'rls' learns whole transitions; "
-                                 "allowed with it: the default (off)")
+                raise ValueError(f"{variant} = {getattr(self, variant)!r}: a variant of eq. "
+                                 f"(5)'s target, and approximator = {name} learns whole "
+                                 "transitions; allowed with it: the default (off)")
 
 
 jax.tree_util.register_dataclass(
@@ -215,7 +221,7 @@ jax.tree_util.register_dataclass(
 
 
 QNet = (ran.RANState | mlp_q.MLPState | tiles.TileState | poly_q.PolyState
-        | approximators.RLSState)
+        | approximators.RLSState | ran_rls.RANRLSState)
 
 
 def exploration_rate(config: QConfig, n: jax.Array) -> jax.Array:
@@ -364,6 +370,7 @@ LEARNERS: dict[str, learner.Learner] = {
     "ran": learner.Learner(init=_ran_init, q=_ran_q, fit=_ran_fit, observe=None,
                            advance=_ran_advance, stats=_ran_stats),
     **approximators.LEARNERS,
+    "ran_rls": ran_rls.LEARNER,  # Q-RAN with a global part (issue 43)
 }
 
 
