@@ -17,7 +17,7 @@ from qran_jax.base import stats
 from qran_jax.run import config as cfg_mod
 from qran_jax.run.config import ConfigError
 from qran_jax.study import report, studies, verdicts
-from qran_jax.viz import plots
+from qran_jax.viz import plots, study_plots
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "configs" / "studies"
@@ -323,7 +323,7 @@ def test_study_section_and_figure_from_runs(tmp_path):
     assert panels["ran.rho"]["x"] == [1.0, 2.67, 4.0] and panels["ran.rho"]["default"] == 1
     assert panels["qlearning.gamma"]["x"] == [0.9, 0.99] and panels["qlearning.gamma"][
         "default"] == 1
-    fig = plots.study_figure(studies.factor_panels(res), res.linear["rate"], "t")
+    fig = study_plots.study_figure(studies.factor_panels(res), res.linear["rate"], "t")
     assert len([a for a in fig.axes if a.get_visible()]) == 2
     path = plots.save(fig, tmp_path / "f.png")
     assert path.read_bytes()[:8] == PNG

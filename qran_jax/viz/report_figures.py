@@ -196,11 +196,11 @@ def _other_backend(made_on: str | None) -> str:
 def study_figure(res: studies_mod.StudyResult, fig_dir: Path) -> str:
     """Draws a study's figure (success against each factor); returns its path as REPORT.md
     links it."""
-    from qran_jax.viz import plots
+    from qran_jax.viz import plots, study_plots
 
     linear = res.linear["rate"] if res.linear else None
     suffix = f"-{res.dynamics}" if res.dynamics else ""
-    fig = plots.study_figure(studies_mod.factor_panels(res), linear,
+    fig = study_plots.study_figure(studies_mod.factor_panels(res), linear,
                              f"{res.spec.id}: greedy Q-RAN success ({res.seeds} seeds x "
                              f"{res.poses} poses per cell, 95% intervals)")
     path = plots.save(fig, fig_dir / f"study-{res.spec.id}{suffix}.png")
@@ -210,7 +210,7 @@ def study_figure(res: studies_mod.StudyResult, fig_dir: Path) -> str:
 def control_figures(res: controls_mod.ControlResult, fig_dir: Path) -> list[str]:
     """A control's figures: learning curves of Table I, the chosen cell and the baselines, and
     every cell's greedy success; their paths as REPORT.md links them."""
-    from qran_jax.viz import plots
+    from qran_jax.viz import plots, study_plots
 
     if not res.cells:
         return []
@@ -228,7 +228,7 @@ def control_figures(res: controls_mod.ControlResult, fig_dir: Path) -> list[str]
              "default": next((i for i, c in enumerate(res.cells) if not c.cell.departures), None),
              "numeric": False}
     what = "success" if success else "episode length"
-    fig = plots.study_figure(
+    fig = study_plots.study_figure(
         [panel], None, f"{spec.title}: greedy {what} ({res.seeds} seeds x {res.poses} start "
         "states per cell, 95% intervals)", level=spec.level,
         ylabel="success rate" if success else "episode length (steps)", level_label="the bar")
@@ -239,7 +239,7 @@ def control_figures(res: controls_mod.ControlResult, fig_dir: Path) -> list[str]
 def line_figures(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> list[str]:
     """One "where the gap is" figure per config, profile and sensing of the switching-line
     probes (``study.switching_line``); their paths as REPORT.md links them."""
-    from qran_jax.viz import plots
+    from qran_jax.viz import plots, study_plots
 
     groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
     for d in docs:
@@ -247,8 +247,9 @@ def line_figures(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> list[str]:
     paths = []
     for (label, profile, sensing), group in groups.items():
         n = group[0]["trajectories"]
-        fig = plots.line_figure(group, f"{label}, {profile} profile, {sensing} sensing: the true "
-                                f"gap by distance from the prior's switching line ({n} episodes)")
+        fig = study_plots.line_figure(
+            group, f"{label}, {profile} profile, {sensing} sensing: the true gap by distance "
+            f"from the prior's switching line ({n} episodes)")
         path = plots.save(fig, fig_dir / f"line-{label}-{profile}-{sensing}.png")
         paths.append(f"{fig_dir.name}/{path.name}")
     return paths
@@ -257,10 +258,10 @@ def line_figures(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> list[str]:
 def ladder_figure(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> str:
     """The learnability ladder's figure (greedy success against episodes); its path as
     REPORT.md links it."""
-    from qran_jax.viz import plots
+    from qran_jax.viz import plots, study_plots
 
     d0 = docs[0]
-    fig = plots.ladder_figure(docs, f"the learnability ladder: greedy success ({d0['seeds']} "
+    fig = study_plots.ladder_figure(docs, f"the learnability ladder: greedy success ({d0['seeds']} "
                               f"seeds x {d0['eval_poses']} poses, {d0['profile']} profile, "
                               f"{d0['sensing']} sensing, {d0['start_distance_m']:g} m; 95 % "
                               "intervals)")
