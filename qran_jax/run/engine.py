@@ -18,10 +18,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import sys
-import time
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -32,7 +30,6 @@ from qran_jax.run import cpu_tuning, policy_probe, sharding
 from qran_jax.run.agent import (
     Agent,
     Condition,
-    EpisodeLog,
     Outcome,
     PendingReset,
     Setup,
@@ -48,14 +45,21 @@ from qran_jax.run.agent import (
     return_bounds,
     task_of,
 )
+from qran_jax.run.assembly import (
+    HEALTH_NAMES,
+    PROBE_AXES,
+    GroupResult,
+    Results,
+    assemble,
+    split_group,
+    stack_trees,
+)
 from qran_jax.run.config import Config, ConfigError, ExperimentConfig, conditions
+from qran_jax.run.progress import Progress
+from qran_jax.run.slots import max_count, slots_of, with_slots, working_slots
 
 if TYPE_CHECKING:
     from qran_jax.run.checkpoint import Saver
-
-
-def _stack(trees: list) -> Any:
-    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
 
 
 def make_setups(conds: list[Condition], seeds: int, root_seed: int) -> Setup:
@@ -66,7 +70,7 @@ def make_setups(conds: list[Condition], seeds: int, root_seed: int) -> Setup:
     """
     cond_ids = np.repeat(np.arange(len(conds)), seeds)
     seed_ids = np.tile(np.arange(seeds), len(conds))
-    per_agent = jax.tree.map(lambda x: x[cond_ids], _stack(list(conds)))
+    per_agent = jax.tree.map(lambda x: x[cond_ids], stack_trees(list(conds)))
     root = jax.random.key_data(jax.random.key(root_seed))
     keys = np.asarray(jax.vmap(lambda s: jax.random.key_data(
         jax.random.fold_in(jax.random.key(root_seed), s)))(jnp.asarray(seed_ids)))
@@ -231,107 +235,6 @@ def probe_batch(setups: Setup, nets, alpha_deg, beta_deg, mask, n_grid: int):
     return jax.vmap(one)(setups, nets, alpha_deg, beta_deg, mask)
 
 
-def working_slots(count: int, start: int, capacity: int) -> int:
-    """Padded slots for nets of up to ``count`` neurons: ``start``, doubled while the nets would
-    fill more than 3/4 of them, at most ``capacity``."""
-    n = start
-    while n < capacity and 4 * count > 3 * n:
-        n *= 2
-    return min(n, capacity)
-
-
-def _slots(net) -> int | None:
-    """The padded slots of a Q-network's RAN buffers, or None if it has none (the MLP)."""
-    return ran.slots(net) if isinstance(net, ran.RANState) else None
-
-
-def _max_count(net: ran.RANState) -> int:
-    """The largest neuron count over every agent (and per-action net) of a batch."""
-    return int(np.max(np.asarray(net.count)))
-
-
-def _with_slots(group: Group, agents: Agent, slots_for: Callable[[ran.RANState, int], int]
-                ) -> Agent:
-    """The agents with the Q-RANs and the supervised net resized to ``slots_for(net, capacity)``."""
-    cond = group.conditions[0]
-    net = agents.net
-    if _slots(net) is not None:
-        net = ran.resize(net, slots_for(net, cond.ran.capacity))
-    prior = ran.resize(agents.prior_net, slots_for(agents.prior_net, cond.supervised_ran.capacity))
-    return agents._replace(net=net, prior_net=prior)
-
-
-class Progress:
-    """Prints one line per training chunk: episodes done, agent steps/s, elapsed, ETA."""
-
-    def __init__(self, name: str, total_episodes: int, stream=sys.stderr):
-        self.name, self.total, self.stream = name, total_episodes, stream
-        self.start = time.perf_counter()
-
-    def update(self, episodes_done: int, agent_steps: int) -> None:
-        elapsed = time.perf_counter() - self.start
-        frac = episodes_done / max(self.total, 1)
-        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
-        print(f"[{self.name}] train episodes {episodes_done}/{self.total} ({100 * frac:5.1f}%) "
-              f"| {agent_steps / max(elapsed, 1e-9):,.0f} agent-steps/s | {elapsed:6.1f}s elapsed "
-              f"| ETA {eta:6.1f}s", file=self.stream, flush=True)
-
-
-# The probe arrays and what their leading axis counts (``Program.probe``; docs/outputs.md).
-PROBE_AXES = {"q_grid": "trajectory_seeds", "agreement": "trajectory_seeds",
-              "centres_outside": "seeds", "grid_alpha_deg": "conditions",
-              "grid_beta_deg": "conditions", "return_bounds": "conditions"}
-# The health measures of ``policy_probe.health``, [agents] each, as probe arrays "health_<name>".
-HEALTH_NAMES = ("q_outside_grid", "max_abs_q", "q_outside_train", "max_abs_q_train", "failures",
-                "failure_insertions", "flag_centres_outside", "flag_q_outside", "flag_max_abs_q",
-                "flag_no_failure_insertion")
-PROBE_AXES.update({f"health_{name}": "seeds" for name in HEALTH_NAMES})
-
-
-class GroupResult(NamedTuple):
-    """Host arrays for the agents of one compile group, leading axis = agent (condition-major).
-
-    ``probe`` is ``Program.probe``'s dict (leading axes in ``PROBE_AXES``); ``nets`` the
-    (Q-network, supervised net) of the trajectory rows in full slots, leading axis = those rows.
-    """
-
-    log: EpisodeLog
-    outcomes: dict[str, Outcome]
-    trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
-    probe: dict[str, np.ndarray]
-    nets: tuple[Any, Any]
-    curves: dict[str, Outcome] | None = None  # controller -> [agents, K, P] (``eval_at``)
-
-
-class Results(NamedTuple):
-    """Everything a run produced, as host arrays with a leading condition axis.
-
-    Layout (C conditions, S seeds, E training episodes, K controllers, P poses, T seeds with
-    trajectories, L = t_max steps, F = len(traj_fields)):
-      ``train``: ``EpisodeLog`` of [C, S, E] arrays;
-      ``eval``: controller name -> ``Outcome`` of [C, S, P] arrays;
-      ``trajectories``: controller name -> ([C, T, P, L, F] float32, [C, T, P, L] bool mask);
-      ``labels``: one dict per condition with its sweep values;
-      ``probe``: the trained Q-functions probed (``Program.probe``, G = ``policy_probe.GRID``,
-        A actions): ``q_grid`` [C, T, G, G, A], ``agreement`` [C, T], ``centres_outside``
-        [C, S], ``grid_alpha_deg`` and ``grid_beta_deg`` [C, G], ``return_bounds`` [C, 2] and
-        ``health_<name>`` [C, S] for each of ``HEALTH_NAMES``;
-      ``nets``: per condition, the (Q-network, supervised net) pytrees of its T trajectory
-        seeds, [T, ...] leaves in full slots (a list: compile groups may differ in structure);
-      ``traj_fields``: the names of the F trajectory columns (the task's);
-      ``curves``: with ``experiment.eval_at`` (K points), each learned controller's
-        ``Outcome`` of [C, S, K, P] arrays after that many training episodes; else None.
-    """
-
-    train: EpisodeLog
-    eval: dict[str, Outcome]
-    trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
-    labels: list[dict[str, Any]]
-    probe: dict[str, np.ndarray]
-    nets: list[tuple[Any, Any]]
-    traj_fields: tuple[str, ...]
-    curves: dict[str, Outcome] | None = None
-
 
 @dataclasses.dataclass(frozen=True)
 class Group:
@@ -456,10 +359,10 @@ class Program:
         """
         cap = group.conditions[0].ran.capacity
         agents = self._fit_slots(group, agents)
-        slots = _slots(agents.net)
+        slots = slots_of(agents.net)
         while slots is not None and slots < cap:
             trained = self.chunk(setups, jax.tree.map(jnp.copy, agents), until)  # no donation
-            if _max_count(trained.net) <= slots:
+            if max_count(trained.net) <= slots:
                 return trained
             slots = min(2 * slots, cap)
             agents = agents._replace(net=ran.resize(agents.net, slots))
@@ -470,14 +373,14 @@ class Program:
         start = self.experiment.start_capacity
         if not start:
             return agents
-        return _with_slots(group, agents,
-                           lambda net, cap: working_slots(_max_count(net), start, cap))
+        return with_slots(group.conditions[0], agents,
+                           lambda net, cap: working_slots(max_count(net), start, cap))
 
     def full_slots(self, group: Group, agents: Agent) -> Agent:
         """The agents with every RAN back in buffers of its configured capacity (checkpoints)."""
         if not self.experiment.start_capacity:
             return agents
-        return _with_slots(group, agents, lambda net, cap: cap)
+        return with_slots(group.conditions[0], agents, lambda net, cap: cap)
 
     def restore(self, group: Group, setups: Setup, leaves: list[np.ndarray]) -> Agent:
         """The group's agents from a checkpoint's flattened carry of the real agents' rows.
@@ -719,47 +622,6 @@ class Program:
             steps_before += int(res.log.steps.sum())
             per_cond.update(split_group(res, group, exp))
         return assemble(per_cond, self.labels, exp.controllers, self.traj_fields)
-
-
-def split_group(res: GroupResult, group: Group, exp: ExperimentConfig) -> dict[int, tuple]:
-    """A group's agent-major arrays cut into per-condition (log, outcomes, trajectories, probe,
-    nets, curves)."""
-    k = exp.kept_seeds
-    out = {}
-    for j, i in enumerate(group.indices):
-        rows = slice(j * exp.seeds, (j + 1) * exp.seeds)
-        cut = {"seeds": rows, "trajectory_seeds": slice(j * k, (j + 1) * k), "conditions": j}
-        out[i] = (
-            jax.tree.map(lambda x, r=rows: x[r], res.log),
-            {c: jax.tree.map(lambda x, r=rows: x[r], o) for c, o in res.outcomes.items()},
-            {c: (t[j * k:(j + 1) * k], m[j * k:(j + 1) * k])
-             for c, (t, m) in res.trajectories.items()},
-            {name: v[cut[PROBE_AXES[name]]] for name, v in res.probe.items()},
-            jax.tree.map(lambda x, j=j: x[j * k:(j + 1) * k], res.nets),
-            None if res.curves is None else {
-                c: jax.tree.map(lambda x, r=rows: x[r], o) for c, o in res.curves.items()},
-        )
-    return out
-
-
-def assemble(per_cond: dict[int, tuple], labels, controllers,
-             traj_fields: tuple[str, ...]) -> Results:
-    """Stacks per-condition pieces along a leading condition axis."""
-    order = [per_cond[i] for i in range(len(labels))]
-    train = _stack([o[0] for o in order])
-    evals = {c: _stack([o[1][c] for o in order]) for c in controllers}
-    trajs = {c: (np.stack([o[2][c][0] for o in order]), np.stack([o[2][c][1] for o in order]))
-             for c in order[0][2]}
-    # Action sets may differ between compile groups: Q grids are padded to the largest with NaN.
-    n_act = max((o[3]["q_grid"].shape[-1] for o in order if "q_grid" in o[3]), default=0)
-    grids = [np.pad(o[3]["q_grid"], [(0, 0)] * 3 + [(0, n_act - o[3]["q_grid"].shape[-1])],
-                    constant_values=np.nan) for o in order if "q_grid" in o[3]]
-    probe = {name: np.stack(grids if name == "q_grid" else [o[3][name] for o in order])
-             for name in order[0][3]}
-    curves = (None if order[0][5] is None else
-              {c: _stack([o[5][c] for o in order]) for c in order[0][5]})
-    return Results(train, evals, trajs, list(labels), probe, [o[4] for o in order],
-                   traj_fields, curves)
 
 
 def build(config: Config) -> Program:

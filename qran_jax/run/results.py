@@ -21,8 +21,8 @@ import numpy as np
 from qran_jax.base import stats
 from qran_jax.base.numfmt import bracket, number, value_ci
 from qran_jax.run import cpu_target
+from qran_jax.run.assembly import Results
 from qran_jax.run.atomic import atomic_dir
-from qran_jax.run.engine import Results
 
 
 def _eval_summary(success: np.ndarray, steps: np.ndarray) -> dict[str, Any]:
