@@ -36,365 +36,56 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
-import os
-import re
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from qran_jax.reproduce_plan import (
+    CONFIG_DIR,
+    HEADROOM_STUDY,
+    Experiment,
+    ReproduceError,
+    check_profile,
+    ladder_spec,
+    learner_claims,
+    parse_claims,
+    parse_controls,
+    parse_ladder,
+    parse_studies,
+    plan,
+    plan_controls,
+    plan_ladder,
+    plan_studies,
+    reference_of,
+)
+from qran_jax.reproduce_report import (
+    Beside,
+    earlier_report,
+    fmt_s,
+    part_clock,
+    study_runs,
+    write_atomic,
+    write_report,
+)
 from qran_jax.run import compile_cache
 from qran_jax.run import results as results_mod
-from qran_jax.study import basis_cost, claim_analyses, report, switching_line, verdicts
-from qran_jax.study import claims as claims_mod
-from qran_jax.study import controls as controls_mod
+from qran_jax.study import basis_cost, switching_line
 from qran_jax.study import ladder as ladder_mod
 from qran_jax.study import provenance as provenance_mod
-from qran_jax.study import studies as studies_mod
 from qran_jax.viz.report_figures import (
-    KeptStrips,
-    control_figures,
-    kept_strips,
-    ladder_figure,
-    line_figures,
-    make_figures,
     make_strips,
-    study_figure,
 )
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
-STUDY_DIR = Path(__file__).resolve().parents[1] / "configs" / "studies"
-CONTROL_DIR = Path(__file__).resolve().parents[1] / "configs" / "controls"
-LADDER_FILE = STUDY_DIR / "ladder.toml"
-STUDIES_ALIAS = "studies"  # --only studies: every study of studies.STUDY_IDS
-PART_NAME = re.compile(r"^[a-z0-9][a-z0-9-]*$")
-PART_KEYS = ("name", "about", "set", "sweep")
-DYNAMICS = ("kinematic", "mjx", "both")
-MJX_COST = 3.0  # relative cost of an MJX step against a kinematic one (ETA only)
-EVAL_COST = 0.5  # relative cost of an evaluation step against a training step (ETA only)
-
-
-class ReproduceError(ValueError):
-    """Bad input to ``qran reproduce``: one line, exit status 2."""
-
-
-def _selection(only: str | None) -> list[str]:
-    """The names ``--only`` lists, each checked against the claims and the studies."""
-    names = [n.strip() for n in only.split(",")]
-    allowed = (*claims_mod.CLAIM_IDS, *studies_mod.STUDY_IDS, STUDIES_ALIAS,
-               *controls_mod.CONTROL_IDS, controls_mod.CONTROLS_ALIAS, ladder_mod.LADDER_ID)
-    bad = [n for n in names if n not in allowed]
-    if bad:
-        shown = ", ".join(map(repr, bad))
-        raise ReproduceError(f"--only {only!r}: unknown claim {shown}; allowed: "
-                             f"{', '.join(claims_mod.CLAIM_IDS)}; studies: "
-                             f"{', '.join(studies_mod.STUDY_IDS)} or {STUDIES_ALIAS} (all of "
-                             f"them); controls: {', '.join(controls_mod.CONTROL_IDS)} or "
-                             f"{controls_mod.CONTROLS_ALIAS} (all of them); the learnability "
-                             f"ladder: {ladder_mod.LADDER_ID}")
-    return names
-
-
-def parse_claims(only: str | None) -> list[str]:
-    """The claims ``--only`` selects (all by default), in ``claims.CLAIMS`` order.
-
-    Raises:
-      ReproduceError: an unknown or empty claim name.
-    """
-    if only is None:
-        return list(claims_mod.CLAIM_IDS)
-    names = _selection(only)
-    return [c for c in claims_mod.CLAIM_IDS if c in names]
-
-
-def parse_studies(only: str | None) -> list[str]:
-    """The studies ``--only`` selects (none by default; ``studies`` is all of them), in
-    ``studies.STUDY_IDS`` order.
-
-    Raises:
-      ReproduceError: an unknown or empty name.
-    """
-    if only is None:
-        return []
-    names = _selection(only)
-    return [s for s in studies_mod.STUDY_IDS if s in names or STUDIES_ALIAS in names]
-
-
-def parse_controls(only: str | None) -> list[str]:
-    """The positive controls ``--only`` selects (none by default; ``controls`` is all of them),
-    in ``controls.CONTROL_IDS`` order.
-
-    Raises:
-      ReproduceError: an unknown or empty name.
-    """
-    if only is None:
-        return []
-    names = _selection(only)
-    return [c for c in controls_mod.CONTROL_IDS
-            if c in names or controls_mod.CONTROLS_ALIAS in names]
-
-
-def parse_ladder(only: str | None) -> bool:
-    """Whether ``--only`` selects the learnability ladder (not run by default).
-
-    Raises:
-      ReproduceError: an unknown or empty name.
-    """
-    return only is not None and ladder_mod.LADDER_ID in _selection(only)
-
-
-def ladder_spec() -> Any:
-    """The ladder file (``LADDER_FILE``), read and checked.
-
-    Raises:
-      ReproduceError: a missing or malformed ladder file.
-    """
-    try:
-        return ladder_mod.load_spec(LADDER_FILE)
-    except ladder_mod.LadderError as err:
-        raise ReproduceError(str(err)) from None
-
-
-def plan_ladder(profile: str | None, root_seed: int | None, extra: Sequence[str],
-                cells: str | None = None, config_dir: Path = CONFIG_DIR) -> tuple[Any, Any]:
-    """The ladder file (``configs/studies/ladder.toml``; only the ``cells`` named, if given)
-    and its claim's config with the command's overrides, both checked before anything runs.
-
-    Raises:
-      ReproduceError: a malformed ladder file or an unknown cell. ConfigError: a bad override.
-    """
-    from qran_jax.run import config as cfg_mod
-
-    spec = ladder_spec()
-    if cells is not None:
-        names = [n.strip() for n in cells.split(",")]
-        known = [c.name for c in spec.cells]
-        bad = [n for n in names if n not in known]
-        if bad:
-            raise ReproduceError(f"--ladder-cells: unknown cell {bad[0]!r}; allowed: "
-                                 f"{', '.join(known)}")
-        spec = dataclasses.replace(spec, cells=tuple(c for c in spec.cells if c.name in names))
-    path = Path(config_dir) / f"{spec.config}.toml"
-    if not path.is_file():
-        raise ReproduceError(f"ladder: config {spec.config!r} ({path}) not found; allowed: "
-                             f"{', '.join(claims_mod.CLAIM_IDS)}")
-    return spec, cfg_mod.load(path, command_overrides(None, profile, None, root_seed, extra))
-
-
-def check_profile(profile: str | None) -> None:
-    """Raises ReproduceError unless ``profile`` (if given) is a simulation profile."""
-    from qran_jax.tasks.docking.profiles import PROFILES
-
-    if profile is not None and profile not in PROFILES:
-        raise ReproduceError(f"--profile {profile!r} is not a simulation profile; allowed: "
-                             f"{', '.join(PROFILES)}")
-
-
-def dynamics_list(dynamics: str) -> list[str]:
-    return ["kinematic", "mjx"] if dynamics == "both" else [dynamics]
-
-
-def run_name(claim: str, dynamics: str, both: bool) -> str:
-    """The run directory's name under DIR/runs."""
-    return f"{claim}-{dynamics}" if both else claim
-
-
-@dataclasses.dataclass
-class Experiment:
-    """One claim on one dynamics: its resolved config and where it goes."""
-
-    claim: str
-    dynamics: str
-    name: str
-    config: Any  # config.Config
-    overrides: list[str]
-    study: dict[str, Any] | None = None  # a study part: study, part, index, about, reference
-
-    @property
-    def cost(self) -> float:
-        """A relative cost for the ETA: agents x (training + evaluation episodes) x distance."""
-        from qran_jax.run import config as cfg_mod
-
-        exp, env = self.config.experiment, self.config.env
-        n_cond = len(cfg_mod.conditions(self.config))
-        per_agent = exp.train_episodes + EVAL_COST * exp.eval_poses * len(exp.controllers)
-        # docking: episodes grow with the start distance; another task: with its time limit
-        length = getattr(env, "start_distance_m", env.t_max / 500)
-        return (n_cond * exp.seeds * per_agent * length
-                * (MJX_COST if getattr(env, "dynamics", "") == "mjx" else 1.0))
-
-
-def command_overrides(dynamics: str | None, profile: str | None, seeds: int | None,
-                      root_seed: int | None, extra: Sequence[str]) -> list[str]:
-    """The ``--set`` overrides that the command's options put on every config it runs (no
-    dynamics where it is None: a positive control's task has none)."""
-    overrides = [f"env.dynamics={dynamics}"] if dynamics is not None else []
-    if profile is not None:
-        overrides.append(f"env.profile={profile}")
-    if seeds is not None:
-        overrides.append(f"experiment.seeds={seeds}")
-    if root_seed is not None:
-        overrides.append(f"experiment.root_seed={root_seed}")
-    return overrides + list(extra)
-
-
-def plan(claims: Sequence[str], dynamics: str, profile: str | None, seeds: int | None,
-         root_seed: int | None, extra: Sequence[str] = (), config_dir: Path = CONFIG_DIR
-         ) -> list[Experiment]:
-    """Every experiment to run, configs loaded and validated before anything runs.
-
-    Raises:
-      ConfigError: a config or an override is invalid.
-    """
-    from qran_jax.run import config as cfg_mod
-
-    both = dynamics == "both"
-    out = []
-    for claim in claims:
-        for dyn in dynamics_list(dynamics):
-            overrides = command_overrides(dyn, profile, seeds, root_seed, extra)
-            path = Path(config_dir) / f"{claim}.toml"
-            out.append(Experiment(claim, dyn, run_name(claim, dyn, both),
-                                  cfg_mod.load(path, overrides), overrides))
-    return out
-
-
-def study_file(study: str, config_dir: Path = CONFIG_DIR) -> Path:
-    """A study's file: ``<study>.toml`` in ``config_dir`` if there, else in ``STUDY_DIR``."""
-    own = Path(config_dir) / f"{study}.toml"
-    return own if own.is_file() else STUDY_DIR / f"{study}.toml"
-
-
-def read_study(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """A study file: (the base config's raw TOML, the ``[study]`` table), checked.
-
-    The ``[study]`` table has ``title`` and ``parts``, each with ``name`` (lowercase, digits,
-    dashes; unique), ``about``, ``set`` ("section.key" = value) and ``sweep`` ("section.field" =
-    [values]).
-
-    Raises:
-      ConfigError: the file or its ``[study]`` table is malformed.
-    """
-    from qran_jax.run import config as cfg_mod
-
-    raw = dict(cfg_mod.read(path))
-    study = raw.pop("study", None)
-    where = f"{path.name}: [study]"
-    if not isinstance(study, dict) or not isinstance(study.get("parts"), list) \
-            or not study["parts"]:
-        raise cfg_mod.ConfigError(f"{where} must be a table with a non-empty list of parts")
-    seen = set()
-    for part in study["parts"]:
-        if not isinstance(part, dict):
-            raise cfg_mod.ConfigError(f"{where} parts: each part must be a table")
-        name = part.get("name")
-        if not isinstance(name, str) or not PART_NAME.match(name) or name in seen:
-            raise cfg_mod.ConfigError(f"{where} part name {name!r}: expected a unique name of "
-                                      "lowercase letters, digits and dashes")
-        seen.add(name)
-        extra = [k for k in part if k not in PART_KEYS]
-        if extra:
-            raise cfg_mod.ConfigError(f"{where} part {name!r}: unknown key {extra[0]!r}; "
-                                      f"allowed: {', '.join(PART_KEYS)}")
-        for key in ("set", "sweep"):
-            if not isinstance(part.get(key, {}), dict):
-                raise cfg_mod.ConfigError(f"{where} part {name!r}: {key} must be a table")
-        for key in part.get("set", {}):
-            section, _, field = key.partition(".")
-            if section == "sweep" or not field:
-                raise cfg_mod.ConfigError(f"{where} part {name!r}: set key {key!r}: expected "
-                                          "section.key (sweeps go in the part's sweep table)")
-    return raw, study
-
-
-def part_raw(base: dict[str, Any], study: str, part: dict[str, Any]) -> dict[str, Any]:
-    """A part's raw config: the study's base with the part's ``set`` and ``sweep`` applied."""
-    import copy
-
-    raw = copy.deepcopy(base)
-    for key, value in part.get("set", {}).items():
-        section, _, field = key.partition(".")
-        table = raw.setdefault(section, {})
-        if isinstance(table, dict):  # else config.from_dict names the bad section
-            table[field] = value
-    if part.get("sweep"):
-        raw["sweep"] = {**(raw.get("sweep") or {}), **part["sweep"]}
-    raw.setdefault("experiment", {})["name"] = f"{study}-{part['name']}"
-    return raw
-
-
-REFERENCE_SECTIONS = ("env", "ran", "qlearning", "controller", "supervised", "supervised_ran")
-
-
-def reference_of(config_dict: dict[str, Any]) -> dict[str, Any]:
-    """What a study cell's departures are counted against (``studies.departures``): the sections
-    that define the learner and the task, and the training length."""
-    ref = {name: config_dict[name] for name in REFERENCE_SECTIONS}
-    ref["experiment"] = {k: config_dict["experiment"][k] for k in studies_mod.REFERENCE_EXPERIMENT}
-    return ref
-
-
-def plan_studies(studies: Sequence[str], dynamics: str, profile: str | None, seeds: int | None,
-                 root_seed: int | None, extra: Sequence[str] = (),
-                 config_dir: Path = CONFIG_DIR) -> list[Experiment]:
-    """Every part of every study (``configs/studies/<study>.toml``), loaded and validated.
-
-    Each part is the study's base config with the part's ``set`` and ``sweep`` applied, then the
-    command's overrides (as for the claims). The reference of its departures is the base with
-    the command's overrides (the faithful cell).
-
-    Raises:
-      ConfigError: a study file, a part or an override is invalid.
-    """
-    both = dynamics == "both"
-    out = []
-    for study in studies:
-        for dyn in dynamics_list(dynamics):
-            out += plan_parts(study, study_file(study, config_dir),
-                              command_overrides(dyn, profile, seeds, root_seed, extra),
-                              dyn, lambda part, s=study, d=dyn: run_name(f"{s}-{part}", d, both))
-    return out
-
-
-def plan_controls(controls: Sequence[str], seeds: int | None, root_seed: int | None,
-                  extra: Sequence[str] = ()) -> list[Experiment]:
-    """Every part of every positive control (``configs/controls/<id>.toml``), as
-    ``plan_studies`` but with the seed options alone (a gymnax task has no profile or dynamics).
-
-    Raises:
-      ConfigError: a control file, a part or an override is invalid.
-    """
-    overrides = command_overrides(None, None, seeds, root_seed, extra)
-    return [e for c in controls for e in plan_parts(
-        c, CONTROL_DIR / f"{c}.toml", overrides, "", lambda part, c=c: f"{c}-{part}")]
-
-
-def plan_parts(study: str, path: Path, overrides: list[str], dyn: str,
-               name_of) -> list[Experiment]:
-    """The parts of one study file under ``overrides``, each an ``Experiment`` named
-    ``name_of(part)``, with the study, part and reference in its ``study`` entry."""
-    from qran_jax.run import config as cfg_mod
-
-    base, table = read_study(path)
-    ref_raw = {k: v for k, v in base.items() if k != "sweep"}
-    reference = reference_of(cfg_mod.from_dict(cfg_mod.apply_overrides(ref_raw, overrides))
-                             .to_dict())
-    out = []
-    for i, part in enumerate(table["parts"]):
-        raw = part_raw(base, study, part)
-        try:
-            cfg = cfg_mod.from_dict(cfg_mod.apply_overrides(raw, overrides))
-        except cfg_mod.ConfigError as err:
-            raise cfg_mod.ConfigError(f"{study}.toml part {part['name']!r}: {err}") from None
-        out.append(Experiment(study, dyn or "-", name_of(part["name"]), cfg, overrides, study={
-            "study": study, "part": part["name"], "part_index": i,
-            "about": part.get("about", ""), "title": table.get("title", study),
-            "reference": reference}))
-    return out
+# What ``qran reproduce``'s callers and tests name here: the planning and the report live in
+# ``reproduce_plan`` and ``reproduce_report`` (one concern a module).
+__all__ = ["CONFIG_DIR", "Experiment", "ReproduceError",
+           "earlier_report", "ladder_spec", "main", "make_strips", "output_name",
+           "parse_claims", "parse_controls", "parse_studies", "plan", "plan_controls",
+           "plan_studies", "reference_of", "run_headroom", "run_learners", "run_line",
+           "study_runs"]
 
 
 class Finished(NamedTuple):
@@ -437,7 +128,6 @@ def finished_group(finished: dict[tuple[str, ...], Finished], key: tuple[str, ..
 def run_experiment(exp: Experiment, verbose: bool = False,
                    finished: dict[tuple[str, ...], Finished] | None = None):
     """``_run_experiment`` inside the program's precision (``Program.run`` does the same)."""
-    import contextlib
 
     from qran_jax.run import engine
 
@@ -518,10 +208,6 @@ def _run_group(program: Any, group: Any, clock: Any, bar: Any, done_before: int,
     }
 
 
-def _fmt_s(s: float) -> str:
-    return f"{s:.0f} s" if s < 120 else f"{s / 60:.1f} min"
-
-
 def _versions() -> dict[str, str]:
     import jax
 
@@ -530,8 +216,6 @@ def _versions() -> dict[str, str]:
 
 
 CLEAR_EVERY = 8  # experiments between two clears of JAX's in-memory caches on the CPU
-
-
 def kept_run(exp: Experiment, runs_dir: Path) -> bool:
     """Whether ``runs_dir`` holds a finished run of exactly ``exp``'s config (``--keep``)."""
     path = runs_dir / exp.name
@@ -602,57 +286,20 @@ def run_all(experiments: Sequence[Experiment], runs_dir: Path, profile_label: st
         n_cond = len(summary)
         print(f"[{i}/{len(experiments)}] {exp.name} ({exp.dynamics}): "
               f"{exp.config.experiment.seeds} seeds x {n_cond} condition"
-              f"{'s' if n_cond > 1 else ''} in {_fmt_s(timing['wall_s'])} (training "
-              f"{_fmt_s(train_s)}; compiling {_fmt_s(timing['compile_s'])}"
+              f"{'s' if n_cond > 1 else ''} in {fmt_s(timing['wall_s'])} (training "
+              f"{fmt_s(train_s)}; compiling {fmt_s(timing['compile_s'])}"
               f"{'; conditions taken from ' + ', '.join(reused) if reused else ''}) | elapsed "
-              f"{_fmt_s(elapsed)} | ETA {_fmt_s(eta)}",
+              f"{fmt_s(elapsed)} | ETA {fmt_s(eta)}",
               file=stream, flush=True)
     return diverged
 
 
-def _run_meta(run: results_mod.RunData, claim: str, dyn: str) -> dict[str, Any]:
-    from qran_jax.run import config as cfg_mod
-
-    m = run.meta
-    return {
-        "run": run.name, "claim": claim, "dynamics": m.get("dynamics", dyn),
-        "profile": m.get("profile", (run.config.get("env") or {}).get("profile")),
-        "config_hash": m.get("config_hash") or provenance_mod.config_hash(
-            {k: v for k, v in run.config.items() if k not in cfg_mod.IGNORED_TABLES}),
-        "seeds": run.seeds, "root_seed": int(run.experiment.get("root_seed", 0)),
-        "eval_poses": run.experiment.get("eval_poses"), "wall_s": m.get("wall_s"),
-        "compile_s": m.get("compile_s"), "device_kind": m.get("device_kind", "?"),
-        "jaxlib": (run.config.get("versions") or {}).get("jaxlib"), "source": m.get("source"),
-        "groups": m.get("groups", []),
-    }
-
-
-def study_runs(runs_dir: Path, ids: Sequence[str] = studies_mod.STUDY_IDS
-               ) -> dict[tuple[str, str], list[results_mod.RunData]]:
-    """The runs under ``runs_dir`` of the studies (or controls) ``ids`` (config.json's
-    ``reproduce.study``), by (study, dynamics), each list in part order."""
-    found: dict[tuple[str, str], list[tuple[int, results_mod.RunData]]] = {}
-    if not runs_dir.is_dir():
-        return {}
-    for path in sorted(runs_dir.iterdir()):
-        if not (path / "metrics.npz").is_file() or not (path / "config.json").is_file():
-            continue
-        meta = json.loads((path / "config.json").read_text()).get("reproduce") or {}
-        if meta.get("study") not in ids:
-            continue
-        run = results_mod.load_run(path)
-        key = (meta["study"], meta.get("dynamics", "kinematic"))
-        found.setdefault(key, []).append((int(meta.get("part_index", 0)), run))
-    return {k: [r for _, r in sorted(v, key=lambda p: p[0])] for k, v in found.items()}
-
-
-HEADROOM_STUDY = "action-gap"  # the study whose report rows include the rollout improvement
 HEADROOM_PERIODS = (1, 10)
 # The claims whose start distance and prior the headroom table covers, on both profiles.
 HEADROOM_CLAIMS = ("online-2m", "layered-4m")
+
+
 HEADROOM_PROFILES = ("plain", "paper")
-
-
 def headroom_targets(experiments: Sequence[Experiment], config_dir: Path = CONFIG_DIR
                      ) -> list[tuple[str, Any]]:
     """(label, config) of every rollout improvement to run: each of ``HEADROOM_CLAIMS`` among
@@ -692,24 +339,21 @@ def run_headroom(targets: Sequence[tuple[str, Any]], runs_dir: Path, poses: int,
                "profile": cfg.env_profile, "start_distance_m": cfg.env.start_distance_m,
                **summary, "wall_s": time.perf_counter() - t0, "config": cfg.to_dict()}
         (runs_dir / name).mkdir(parents=True, exist_ok=True)
-        _write_atomic(runs_dir / name / "improve.json", json.dumps(doc, indent=2, default=float))
+        write_atomic(runs_dir / name / "improve.json", json.dumps(doc, indent=2, default=float))
         print(f"[headroom {label}, H = {h}] {poses} poses: improved "
               f"{summary['improved']['rate']['rate']:.3f} in "
               f"{summary['improved']['steps']['mean']:.0f} steps, behaviour "
               f"{summary['base']['rate']['rate']:.3f} in {summary['base']['steps']['mean']:.0f}"
-              f" ({_fmt_s(doc['wall_s'])})", file=stream, flush=True)
+              f" ({fmt_s(doc['wall_s'])})", file=stream, flush=True)
 
 
 LINE_CLAIM = "online-2m"  # the claim whose config the switching-line probes take
 LINE_STATES = 9  # states recorded per episode of the switching-line probes
-
-
 def run_line(experiments: Sequence[Experiment], runs_dir: Path, trajectories: int,
              config_dir: Path = CONFIG_DIR) -> None:
     """The switching-line probes (``study.switching_line``) of ``LINE_CLAIM``'s config on every
     profile and sensing, if the claim is among the experiments."""
     from qran_jax.run import config as cfg_mod
-    from qran_jax.study import switching_line
 
     for e in experiments:
         if e.study is None and e.claim == LINE_CLAIM:
@@ -721,12 +365,6 @@ def run_line(experiments: Sequence[Experiment], runs_dir: Path, trajectories: in
             switching_line.run(e.name, config_of, runs_dir, trajectories, LINE_STATES)
 
 
-def learner_claims() -> dict[str, Any]:
-    """The claims beside which the ladder's ``in_claims`` learners run, with the paper's Q-RAN
-    numbers their rows are judged against."""
-    return {"online-2m": claims_mod.PAPER_QRAN_2M, "layered-4m": claims_mod.PAPER_QRAN_4M}
-
-
 def run_learners(experiments: Sequence[Experiment], runs_dir: Path, spec: Any) -> None:
     """The ladder file's (``spec``'s) ``in_claims`` cells on each of ``learner_claims()``'s
     configs (its seeds, root seed and shared poses): ``runs_dir/learner-<run>-<cell>/
@@ -736,187 +374,6 @@ def run_learners(experiments: Sequence[Experiment], runs_dir: Path, spec: Any) -
             cfg = e.config
             ladder_mod.run(ladder_mod.claim_spec(spec, cfg.experiment.eval_poses), cfg,
                            runs_dir, cfg.experiment.seeds, prefix=f"learner-{e.name}-")
-
-
-def headroom_docs(runs_dir: Path, label: str | None = None) -> list[dict[str, Any]]:
-    """The ``improve.json`` documents ``run_headroom`` wrote (those of ``label`` if given),
-    sorted by label and decision period."""
-    docs = [json.loads(p.read_text()) for p in sorted(runs_dir.glob("headroom-*/improve.json"))]
-    docs = [d for d in docs if label is None or d.get("label") == label]
-    return sorted(docs, key=lambda d: (d.get("label", ""), d.get("decision_period", 0)))
-
-
-def claim_runs(runs_dir: Path, dyn: str, both: bool) -> dict[str, results_mod.RunData | None]:
-    """Every claim's run of dynamics ``dyn`` under ``runs_dir`` (None where it has none)."""
-    runs: dict[str, results_mod.RunData | None] = {}
-    for claim in claims_mod.CLAIM_IDS:
-        path = runs_dir / run_name(claim, dyn, both)
-        runs[claim] = results_mod.load_run(path) if (path / "metrics.npz").is_file() else None
-    return runs
-
-
-Drawn = tuple[list[str], list[claims_mod.Strip], str]  # a claim's figures, strips, strip note
-
-
-def draw_claim(claim: str, run: results_mod.RunData,
-               runs: dict[str, results_mod.RunData | None], fig_dir: Path,
-               kept: KeptStrips | None = None) -> Drawn:
-    """A claim's figures and episode strips, drawn into ``fig_dir`` (REPORT.md's links);
-    ``kept``: an earlier report's strips over the same runs (``make_strips``)."""
-    figures = make_figures(claim, run, runs, fig_dir)
-    return (figures, *make_strips(run, fig_dir, kept))
-
-
-def draw_claims(out: Path, dynamics: str) -> dict[tuple[str, str], Drawn]:
-    """``draw_claim`` of every claim run under ``out/runs``, by (dynamics, claim)."""
-    drawn = {}
-    for dyn in dynamics_list(dynamics):
-        runs = claim_runs(out / "runs", dyn, dynamics == "both")
-        for claim, run in runs.items():
-            if run is not None:
-                drawn[(dyn, claim)] = draw_claim(claim, run, runs, out / "figures")
-    return drawn
-
-
-class Beside(threading.Thread):
-    """``draw_claims`` in a thread of its own, while the later parts run.
-
-    The claims' figures and strips need only the claims' runs. Drawn in the main thread after
-    every part, they kept one core busy while the other waited; beside the headroom they use
-    what its two devices leave. ``result()`` waits for them and raises what the drawing
-    raised; the thread's wall and compile seconds are a part of ``parts`` (``part_clock``).
-    """
-
-    NAME = "claims' figures and strips (beside the later parts)"
-
-    def __init__(self, out: Path, dynamics: str, parts: dict[str, dict[str, float]]) -> None:
-        super().__init__(daemon=True, name="draw-claims")  # an interrupt need not wait for it
-        self._args, self._parts = (out, dynamics), parts
-        self._drawn: dict[tuple[str, str], Drawn] = {}
-        self._error: BaseException | None = None
-
-    def run(self) -> None:
-        try:
-            with part_clock(self.NAME, self._parts):
-                self._drawn = draw_claims(*self._args)
-        except BaseException as err:  # noqa: BLE001 (re-raised in the main thread)
-            self._error = err
-
-    def result(self) -> dict[tuple[str, str], Drawn]:
-        self.join()
-        if self._error is not None:
-            raise self._error
-        return self._drawn
-
-
-def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance: dict[str, Any],
-                 command: str, drawn: dict[tuple[str, str], Drawn] | None = None,
-                 kept: KeptStrips | None = None) -> tuple[Path, int]:
-    """Analyses every claim from the run directories under ``out/runs`` and writes REPORT.md,
-    report.json and the figures; then every study run found there and "What it takes".
-    ``drawn``: claims' figures and strips drawn already (``draw_claims``), by (dynamics, claim);
-    ``kept``: the strips an earlier report over these runs drew (``kept_strips``).
-    Returns (REPORT.md's path, the number of figures)."""
-    drawn = drawn or {}
-    runs_dir, fig_dir = out / "runs", out / "figures"
-    both = dynamics == "both"
-    results, metas, n_fig = [], [], 0
-    for dyn in dynamics_list(dynamics):
-        runs = claim_runs(runs_dir, dyn, both)
-        for claim in claims_mod.CLAIM_IDS:
-            res = claim_analyses.analyze(claim, runs, dyn)
-            if res.run and claim in learner_claims():
-                docs = ladder_mod.load(runs_dir, prefix=f"learner-{res.run}-")
-                rows, notes = claim_analyses.learner_rows(docs, learner_claims()[claim])
-                res.rows += rows
-                res.notes += notes
-                if docs:
-                    res.measured["learner"] = docs[0]
-            run = runs[claim]
-            if run is not None:
-                res.figures, res.strips, res.strip_note = (
-                    drawn[(dyn, claim)] if (dyn, claim) in drawn
-                    else draw_claim(claim, run, runs, fig_dir, kept))
-                n_fig += len(res.figures) + sum(1 for s in res.strips if s.path)
-                metas.append(_run_meta(run, claim, dyn))
-            results.append(res)
-    found = study_runs(runs_dir)
-    studies, takes = [], []
-    for dyn in dynamics_list(dynamics):
-        of_dyn = []
-        for study in studies_mod.STUDY_IDS:
-            runs_of = found.get((study, dyn))
-            if not runs_of:
-                continue
-            res = studies_mod.analyze_study(study, runs_of, dyn if both else "")
-            if study == HEADROOM_STUDY:
-                res.headroom = headroom_docs(runs_dir, HEADROOM_STUDY)
-            if res.cells:
-                res.figures = [study_figure(res, fig_dir)]
-                n_fig += 1
-            metas += [_run_meta(r, study, dyn) for r in runs_of]
-            of_dyn.append(res)
-        if of_dyn:
-            takes.append(studies_mod.analyze_what_it_takes(of_dyn, dyn if both else ""))
-        studies += of_dyn
-    controls = []
-    for cid, runs_of in sorted(study_runs(runs_dir, controls_mod.CONTROL_IDS).items(),
-                               key=lambda kv: controls_mod.CONTROL_IDS.index(kv[0][0])):
-        res = controls_mod.analyze_control(cid[0], runs_of)
-        res.figures = control_figures(res, fig_dir)
-        n_fig += len(res.figures)
-        metas += [_run_meta(r, cid[0], "-") for r in runs_of]
-        controls.append(res)
-    headroom = [d for d in headroom_docs(runs_dir) if d.get("label") != HEADROOM_STUDY]
-    ladder = ladder_mod.analyze(ladder_mod.load(runs_dir, _ladder_order()))
-    ladder_fig = ladder_figure(ladder.docs, fig_dir) if ladder.docs else None
-    n_fig += ladder_fig is not None
-    line_docs = switching_line.load(runs_dir)
-    line = report.LineSection(switching_line.analyze(line_docs),
-                              line_figures(line_docs, fig_dir))
-    n_fig += len(line.figures)
-    text = report.render(results, provenance, metas, command, studies, takes, controls,
-                         headroom, line, report.LadderSection(ladder, ladder_fig))
-    _write_atomic(out / "REPORT.md", text)
-    _write_atomic(out / "report.json", json.dumps(
-        {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
-         "studies": [s.to_dict() for s in studies],
-         "what_it_takes": [t.to_dict() for t in takes],
-         "controls": [c.to_dict() for c in controls],
-         "headroom": [{k: v for k, v in d.items() if k != "config"} for d in headroom],
-         "switching_line": [{k: v for k, v in d.items() if k != "config"} for d in line_docs],
-         "ladder": ladder.docs,
-         "rule": verdicts.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
-    return out / "REPORT.md", n_fig
-
-
-def _ladder_order() -> list[str]:
-    """The cells' names in the ladder file's order (none if it cannot be read)."""
-    try:
-        return [c.name for c in ladder_spec().cells]
-    except ReproduceError:
-        return []
-
-
-def earlier_report(out: Path) -> tuple[dict[str, Any] | None, dict[str, Any]]:
-    """What the report.json already in ``out`` says of the runs under ``out/runs``, read before
-    a ``--report-only`` pass replaces it: the provenance of the invocation that made them (its
-    own, or the one it carried if it was a report-only pass too; None where there is none),
-    and the episode strips it drew (``kept_strips``)."""
-    try:
-        doc = json.loads((out / "report.json").read_text())
-        prov = doc["provenance"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None, {}
-    if not isinstance(prov, dict):
-        return None, {}
-    return (prov.get("runs_made_by") if prov.get("report_only") else prov), kept_strips(doc)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -1036,21 +493,8 @@ def main(args: argparse.Namespace) -> int:
                                args.dynamics, provenance, command_line(args), drawn, kept)
     now = time.perf_counter()
     print(f"wrote {path}, {out / 'report.json'} and {n_fig} figures in {out / 'figures'} "
-          f"({_fmt_s(now - start)}; the report {_fmt_s(now - t_report)})")
+          f"({fmt_s(now - start)}; the report {fmt_s(now - t_report)})")
     return _divergence_status(diverged, out, args.strict)
-
-
-@contextlib.contextmanager
-def part_clock(name: str, parts: dict[str, dict[str, float]]):
-    """Times one part of the reproduction into ``parts[name]`` (wall and compile seconds) and
-    prints a line when it ends."""
-    t0 = time.perf_counter()
-    with compile_cache.CompileClock() as clock:
-        yield
-    wall = time.perf_counter() - t0
-    parts[name] = {"wall_s": round(wall, 1), "compile_s": round(clock.seconds, 1)}
-    print(f"[{name}] done in {_fmt_s(wall)} ({_fmt_s(clock.seconds)} of it compiling)",
-          file=sys.stderr, flush=True)
 
 
 def _divergence_status(diverged: Sequence[tuple[Experiment, str]], out: Path,

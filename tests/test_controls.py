@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qran_jax import reproduce
+from qran_jax import reproduce, reproduce_plan
 from qran_jax.run import config as C
 from qran_jax.study import controls
 from qran_jax.study.studies import StudyCell
@@ -98,7 +98,7 @@ name = "table-i"
 name = "tiles"
 set = { "qlearning.approximator" = "tiles" }
 """)
-    monkeypatch.setattr(reproduce, "CONTROL_DIR", tmp_path)
+    monkeypatch.setattr(reproduce_plan, "CONTROL_DIR", tmp_path)
     from qran_jax import cli
 
     out = tmp_path / "out"
@@ -125,7 +125,7 @@ name = "table-i"
 name = "blow-up"
 set = { "ran.eta0" = 1000.0, "experiment.train_episodes" = 6 }
 """)
-    monkeypatch.setattr(reproduce, "CONTROL_DIR", tmp_path)
+    monkeypatch.setattr(reproduce_plan, "CONTROL_DIR", tmp_path)
     from qran_jax import cli
 
     args = ["reproduce", "--only", "cartpole", "--no-compile-cache", "--out", str(tmp_path / "o")]

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import cli, reproduce
+from qran_jax import cli, reproduce, reproduce_plan
 from qran_jax.learn import features as feat
 from qran_jax.study import ladder
 from qran_jax.tasks.docking import EnvParams
@@ -129,7 +129,7 @@ def test_a_broken_ladder_file_stops_a_reproduction_before_it_runs(tmp_path, monk
     path = tmp_path / "ladder.toml"
     path.write_text('[ladder]\nconfig = "online-2m"\nin_claims = ["nope"]\n'
                     '[[ladder.cells]]\nname = "a"\n')
-    monkeypatch.setattr(reproduce, "LADDER_FILE", path)
+    monkeypatch.setattr(reproduce_plan, "LADDER_FILE", path)
     out = tmp_path / "o"
     assert cli.main(["reproduce", "--only", "online-2m", "--no-compile-cache", "--out",
                      str(out)]) == 2
@@ -139,7 +139,7 @@ def test_a_broken_ladder_file_stops_a_reproduction_before_it_runs(tmp_path, monk
 
 
 def test_the_shipped_ladder_file_loads():
-    spec = ladder.load_spec(reproduce.LADDER_FILE)
+    spec = ladder.load_spec(reproduce_plan.LADDER_FILE)
     assert len(spec.cells) > 50 and {c.estimator for c in spec.cells} == set(ladder.ESTIMATORS)
     assert {c.features for c in spec.cells} == set(feat.KINDS)
 
@@ -167,7 +167,7 @@ hold = 3
 def test_reproduce_runs_the_ladder_into_its_report_section(tmp_path, monkeypatch, capsys):
     path = tmp_path / "ladder.toml"
     path.write_text(TINY)
-    monkeypatch.setattr(reproduce, "LADDER_FILE", path)
+    monkeypatch.setattr(reproduce_plan, "LADDER_FILE", path)
     out = tmp_path / "out"
     assert cli.main(["reproduce", "--only", "ladder", "--seeds", "2", "--profile", "plain",
                      "--no-compile-cache", "--set", "env.sensing=ideal", "--set",

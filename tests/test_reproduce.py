@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from qran_jax import cli, reproduce
+from qran_jax import cli, reproduce, reproduce_plan
 from qran_jax.run import config as cfg_mod
 from qran_jax.run import results
 from qran_jax.study import claims, provenance, verdicts
@@ -256,7 +256,7 @@ def test_switching_line_and_ladder_learner_sections_from_the_claims_config(tiny,
                            'probe_trajectories = 2\n'
                            '[[ladder.cells]]\nname = "p1"\nestimator = "mc"\nepisodes = 2\n'
                            '[[ladder.cells]]\nname = "other"\n')
-    monkeypatch.setattr(reproduce, "LADDER_FILE", ladder_file)
+    monkeypatch.setattr(reproduce_plan, "LADDER_FILE", ladder_file)
     out = tmp_path / "out"
     shutil.copytree(tiny, out)
     sets = [TINY[i + 1] for i, a in enumerate(TINY) if a == "--set"]

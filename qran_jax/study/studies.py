@@ -79,7 +79,7 @@ STUDIES: tuple[StudySpec, ...] = (
 STUDY_IDS = tuple(s.id for s in STUDIES)
 STUDY_BY_ID = {s.id: s for s in STUDIES}
 # Where a study cell's departures from the faithful default are counted (besides the sections of
-# ``reproduce.REFERENCE_SECTIONS``): the experiment's fields that change what is learned.
+# ``reproduce_plan.REFERENCE_SECTIONS``): the experiment's fields that change what is learned.
 REFERENCE_EXPERIMENT = ("train_episodes",)
 TAKES_LEVEL = 0.95  # "what it takes": the lower 95% bound of greedy Q-RAN's success rate
 # The literal options of docs/paper-notes.md (a departure of this kind is a reading of the
@@ -112,7 +112,7 @@ def departures(config_dict: Mapping[str, Any], condition: int,
     Args:
       config_dict: the run's config.json.
       condition: the condition (its sweep labels apply).
-      reference: section -> {field: value} (``reproduce.reference_of``); only these sections
+      reference: section -> {field: value} (``reproduce_plan.reference_of``); only these sections
         and fields are compared.
 
     Returns:
