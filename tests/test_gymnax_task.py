@@ -86,7 +86,8 @@ def test_env_params_are_set_and_swept_like_any_section():
 
 
 @pytest.mark.parametrize("raw, message", [
-    ({"env": {"task": "gymnax:CartPole-v9"}}, "task = 'gymnax:CartPole-v9': unknown; allowed: gymnax:"),
+    ({"env": {"task": "gymnax:CartPole-v9"}}, "task = 'gymnax:CartPole-v9': unknown; did you "
+     "mean gymnax:CartPole-v1? allowed: a gymnax environment ("),
     ({"env": {"task": "gymnax:Pendulum-v1"}}, "continuous"),
     ({"env": {"task": "gymnax:Breakout-MinAtar"}}, "allowed: a flat vector of 1 to 8"),
     ({"env": {"task": "gymnax:CartPole-v1", "gravityy": 1.0}},

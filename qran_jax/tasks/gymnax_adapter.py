@@ -23,6 +23,7 @@ gymnax (with flax and gymnasium) is an optional extra, imported only when a gymn
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import importlib
 import math
@@ -93,8 +94,10 @@ def environment(name: str) -> tuple[Any, Any]:
     """
     gymnax = _gymnax()
     if name not in gymnax.registered_envs:
-        raise GymnaxError(f"[env] task = '{PREFIX}{name}': unknown; allowed: "
-                          + ", ".join(PREFIX + n for n in gymnax.registered_envs))
+        close = difflib.get_close_matches(name, gymnax.registered_envs, n=3)
+        hint = (f"did you mean {', '.join(PREFIX + n for n in close)}? " if close else "")
+        raise GymnaxError(f"[env] task = '{PREFIX}{name}': unknown; {hint}allowed: a gymnax "
+                          f"environment ({len(gymnax.registered_envs)}: gymnax.registered_envs)")
     env, params = gymnax.make(name)
     space = env.action_space(params)
     if not hasattr(space, "n"):
