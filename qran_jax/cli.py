@@ -67,6 +67,8 @@ def _run(args: argparse.Namespace) -> int:
     overrides = list(args.set or [])
     if args.seeds is not None:
         overrides.append(f"experiment.seeds={args.seeds}")
+    if args.keys and args.config is None and Path(args.keys).suffix in (".toml", ".json"):
+        args.config, args.keys = args.keys, ""  # `qran run --keys x.toml`: argparse took the file
     if args.keys is not None:  # list the sections or a section's keys; run nothing
         print("\n".join(cfg_mod.keys(args.keys or None, args.config, overrides)))
         return 0

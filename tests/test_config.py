@@ -302,6 +302,8 @@ def test_run_keys_lists_sections_and_keys(capsys):
     assert "input_dim = 2" in capsys.readouterr().out.splitlines()  # the section's own default
     assert cli.main(["run", "--keys", "env"]) == 0
     assert capsys.readouterr().out.startswith('profile = "plain"\ntask = "docking"\n')
+    assert cli.main(["run", "--keys", "configs/quickstart.toml"]) == 0  # the file, not a section
+    assert capsys.readouterr().out.split() == [*C.SECTIONS, "sweep"]
     assert cli.main(["run", "--keys", "experimnt"]) == 2
     assert capsys.readouterr().err == ("qran: error: [experimnt]: unknown section; did you mean "
                                        "experiment? (all sections: qran run --keys)\n")

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax import cli, reproduce, reproduce_plan
+from qran_jax import cli, reproduce_plan
 from qran_jax.learn import features as feat
 from qran_jax.study import ladder
 from qran_jax.tasks.docking import EnvParams
