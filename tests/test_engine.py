@@ -358,9 +358,9 @@ def test_growing_slots_match_full_capacity():
     program = engine.build(small_config(*sets, "experiment.start_capacity=32"))
     slots_in, slots_out, chunk = [], [], program.chunk
 
-    def spy(setups, agents):
+    def spy(setups, agents, until=None):
         slots_in.append(agents.net.weights.shape[-1])
-        out = chunk(setups, agents)
+        out = chunk(setups, agents, until)
         slots_out.append(int(np.max(np.asarray(out.net.count))))
         return out
 
