@@ -92,11 +92,10 @@ POLY = Learner(
 
 
 class RLSState(NamedTuple):
-    """A linear Q's recursive least-squares TD solve (``batch.RLS``: theta = inv b), the
-    state's dimension as a shape (``dim``: [m], no data) and the transitions seen."""
+    """A linear Q's recursive least-squares TD solve (``batch.RLS``: theta = inv b) and the
+    transitions seen."""
 
     rls: batch.RLS
-    dim: jax.Array
     n_updates: jax.Array
 
 
@@ -109,25 +108,27 @@ def rls_features(config: Any, m: int) -> feat.FeatureConfig:
 
 def _rls_init(ran_config: Any, config: Any, key: jax.Array, m: int) -> RLSState:
     d = feat.n_features(rls_features(config, m))
-    return RLSState(batch.rls_init(d, config.rls_ridge), jnp.zeros((m,), jnp.int8),
-                    jnp.zeros((), jnp.int32))
+    return RLSState(batch.rls_init(d, config.rls_ridge), jnp.zeros((), jnp.int32))
 
 
 def _rls_q(ran_config: Any, config: Any, net: RLSState, s: jax.Array) -> jax.Array:
-    fc = rls_features(config, net.dim.shape[-1])
+    fc = rls_features(config, s.shape[-1])
     return feat.all_q_features(fc, s) @ (net.rls.inv @ net.rls.b)
 
 
 def _rls_observe(ran_config: Any, config: Any, net: RLSState, s: jax.Array, action: jax.Array,
                  reward: jax.Array, s_next: jax.Array, discount: jax.Array
                  ) -> tuple[RLSState, LearnInfo]:
-    """One transition of recursive LSTDQ; the info's TD error is the one before the step,
-    against the greedy bootstrap r + discount max_u Q(s', u)."""
-    q_s, q_next = _rls_q(ran_config, config, net, s), _rls_q(ran_config, config, net, s_next)
+    """One transition of recursive LSTDQ (``batch.rls_step`` with the greedy next features of
+    the current solution); the info's TD error is the one before the step, against the
+    greedy bootstrap r + discount max_u Q(s', u)."""
+    fc = rls_features(config, s.shape[-1])
+    theta = net.rls.inv @ net.rls.b
+    x, every = feat.q_features(fc, s, action), feat.all_q_features(fc, s_next)
+    q_next = every @ theta
     target = reward + discount * jnp.max(q_next)
-    rls = batch.rls_update(rls_features(config, net.dim.shape[-1]), net.rls, s, action, reward,
-                           discount, s_next)
-    return RLSState(rls, net.dim, net.n_updates + 1), no_growth(target - q_s[action], target)
+    rls = batch.rls_step(net.rls, x, every[jnp.argmax(q_next)], reward, discount)
+    return RLSState(rls, net.n_updates + 1), no_growth(target - x @ theta, target)
 
 
 def _rls_stats(config: Any, net: RLSState) -> NetStats:
