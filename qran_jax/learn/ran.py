@@ -374,26 +374,32 @@ def nearest_distance(state: RANState, x: jax.Array) -> jax.Array:
     return jnp.sqrt(jnp.min(r2))
 
 
+def novel(config: RANConfig, state: RANState, err: jax.Array, ell: jax.Array) -> jax.Array:
+    """Eq. (9)'s novelty criterion: the error exceeds epsilon (in size, or signed with
+    ``novelty_test = "signed"``) and the nearest centre is farther than the distance d."""
+    big_error = jnp.abs(err) > config.err_threshold if config.novelty_test == "abs" else (
+        err > config.err_threshold
+    )
+    return big_error & (ell > state.d)
+
+
 def _insertion(config, state, x, err, ell):
     """Decides eqs. (6)/(9): whether to write a neuron, where, and with what width and weight.
 
     Never with ``growth = "fixed_grid"``.
     """
     first = state.count == 0
-    big_error = jnp.abs(err) > config.err_threshold if config.novelty_test == "abs" else (
-        err > config.err_threshold
-    )
-    novel = big_error & (ell > state.d)
+    is_novel = novel(config, state, err, ell)
     full = state.count >= config.capacity
     if config.on_full == "replace_smallest":
         victim = jnp.argmin(jnp.where(active_mask(state), jnp.abs(state.weights), jnp.inf))
         slot = jnp.where(full, victim, state.count)
         refused = jnp.zeros((), bool)
-        insert = first | novel
+        insert = first | is_novel
     else:
         slot = state.count
-        refused = novel & full & ~first
-        insert = first | (novel & ~full)
+        refused = is_novel & full & ~first
+        insert = first | (is_novel & ~full)
     width = jnp.where(first, config.kappa * config.d_max, config.kappa * ell)
     weight = jnp.where(first, 0.0, err)  # eq. (6) puts the first error into the bias
     if config.growth == "fixed_grid":  # the non-growing baseline never writes a neuron
@@ -441,7 +447,7 @@ def _lms_step(config, state, x, err, phi, dphi_dmu):
     return weights, bias, state.centers + bounded_center_step(config, delta_mu, state.widths)
 
 
-def _write_neuron(insert, slot, buffers, values):
+def write_neuron(insert, slot, buffers, values):
     """The buffers with one neuron's ``values`` in row ``slot`` if ``insert`` (else unchanged).
 
     A one-row write into each buffer, not a written copy selected against the buffer: XLA then
@@ -491,7 +497,7 @@ def update(
 
     weights_l, bias_l, centers_l = _lms_step(config, state, x, err, phi, dphi_dmu)
     # An insertion leaves the other neurons as they were (no LMS step, eqs. 6 and 9).
-    centers, widths, weights = _write_neuron(
+    centers, widths, weights = write_neuron(
         insert, slot, (jnp.where(insert, state.centers, centers_l), state.widths,
                        jnp.where(insert, state.weights, weights_l)), (x, width, weight))
     first = state.count == 0

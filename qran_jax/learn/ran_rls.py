@@ -89,22 +89,22 @@ def q(ran_config: ran.RANConfig, config: Any, net: RANRLSState, s: jax.Array) ->
 
 def _grow(ran_config: ran.RANConfig, units: ran.RANState, s: jax.Array, a: jax.Array,
           error: jax.Array) -> tuple[ran.RANState, jax.Array, jax.Array]:
-    """Eqs. (8)-(9) on action a's units: a unit at s where |error| > epsilon and s is farther
-    than d from every unit of a (width kappa times that distance; kappa d_max for the first).
+    """Eqs. (8)-(9) on action a's units (``ran.novel``: the error exceeds epsilon and s is
+    farther than d from every unit of a): a unit at s of width kappa times that distance
+    (kappa d_max for the first). When the units are full it is refused (saturation).
     Returns (units, inserted, refused); the novelty schedule ticks per update (eq. 11)."""
     cfg = unit_config(ran_config, s.shape[-1])
     one = jax.tree.map(lambda leaf: leaf[a], units)
     x = jnp.asarray(s, one.centers.dtype)
     ell = ran.nearest_distance(one, x)
-    novel = (jnp.abs(error) > cfg.err_threshold) & (ell > one.d)
+    novel = ran.novel(cfg, one, error, ell)  # the RAN's own test, eq. (9)
     full = one.count >= cfg.capacity
     insert, refused = novel & ~full, novel & full
     width = jnp.where(one.count == 0, cfg.kappa * cfg.d_max, cfg.kappa * ell)
-    slot = jnp.minimum(one.count, cfg.capacity - 1)
+    centers, widths = ran.write_neuron(insert, one.count, (one.centers, one.widths),
+                                       (x, width.astype(one.widths.dtype)))
     grown = one._replace(
-        centers=jnp.where(insert, one.centers.at[slot].set(x), one.centers),
-        widths=jnp.where(insert, one.widths.at[slot].set(width.astype(one.widths.dtype)),
-                         one.widths),
+        centers=centers, widths=widths,
         count=one.count + insert.astype(jnp.int32), n_updates=one.n_updates + 1,
         n_inserted=one.n_inserted + insert.astype(jnp.int32),
         saturated=one.saturated | refused)
