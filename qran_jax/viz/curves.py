@@ -19,7 +19,6 @@ from qran_jax.run.agent import LEARNED
 from qran_jax.viz.plots import (
     CONTROLLER_NAME,
     CONTROLLER_STYLE,
-    FIG_BOOT,
     PlotError,
     load_arrays,
     seed_band,
@@ -39,21 +38,6 @@ def curve_points(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, Any
     steps = np.concatenate([arrays[f"curve_{controller}_steps"][condition],
                             arrays[f"eval_{controller}_steps"][condition][:, None]], axis=1)
     return episodes, success.astype(float), steps.astype(float)
-
-
-def nan_band(values: np.ndarray, level: float = 0.95, n_boot: int = FIG_BOOT
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``plots.seed_band``'s mean and band over seeds of [S, K] values with NaN where a seed has
-    none (no successful episode at that point)."""
-    values = np.asarray(values, float)
-    rng = np.random.default_rng(0)
-    idx = rng.integers(0, values.shape[0], (n_boot, values.shape[0]))
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a point no resample has a value at
-        boots = np.nanmean(values[idx], axis=1)  # [B, K]
-        centre = np.nanmean(values, axis=0)
-        lo, hi = np.nanquantile(boots, [(1 - level) / 2, (1 + level) / 2], axis=0)
-    return centre, lo, hi
 
 
 def _references(ax_rate, ax_steps, arrays, controllers, condition) -> None:
@@ -100,7 +84,7 @@ def curve_figure(arrays: Mapping[str, np.ndarray], config_dict: Mapping[str, Any
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # a seed with no success there
             per_seed = np.nanmean(per_seed, axis=2)
-        centre, lo, hi = nan_band(per_seed)
+        centre, lo, hi = seed_band(per_seed, "nanmean")
         ax_steps.plot(episodes, centre, color=colour, ls=style, marker="o")
         ax_steps.fill_between(episodes, lo, hi, color=colour, alpha=0.2)
     others = [k[len("eval_"):-len("_success")] for k in arrays

@@ -10,6 +10,7 @@ alpha / beta / v_rot profiles with chattering, the policy, success against swept
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -202,20 +203,26 @@ def seed_band(values: np.ndarray, stat: str = "mean", level: float = 0.95,
 
     Args:
       values: [S, E] one value per seed and episode.
-      stat: "mean" or "iqm".
+      stat: "mean", "iqm", or "nanmean" (seeds with NaN at an episode, e.g. no successful
+        episode to count steps of, left out there; NaN where no seed has a value).
 
     Returns:
       (centre, low, high), [E] each.
     """
     values = np.asarray(values, float)
-    f = (lambda x, axis: np.mean(x, axis=axis)) if stat == "mean" else iqm
-    centre = f(values, 0)
+    f = {"mean": lambda x, axis: np.mean(x, axis=axis), "iqm": iqm,
+         "nanmean": lambda x, axis: np.nanmean(x, axis=axis)}[stat]
+    quantile = np.nanquantile if stat == "nanmean" else np.quantile
     rng = np.random.default_rng(0)
     idx = rng.integers(0, values.shape[0], (n_boot, values.shape[0]))
-    lo, hi = np.empty(values.shape[1]), np.empty(values.shape[1])
-    for e in range(values.shape[1]):
-        boots = f(values[idx, e], 1)
-        lo[e], hi[e] = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2])
+    with warnings.catch_warnings():
+        if stat == "nanmean":  # an episode where no resampled seed has a value: NaN, quietly
+            warnings.simplefilter("ignore", RuntimeWarning)
+        centre = f(values, 0)
+        lo, hi = np.empty(values.shape[1]), np.empty(values.shape[1])
+        for e in range(values.shape[1]):
+            boots = f(values[idx, e], 1)
+            lo[e], hi[e] = quantile(boots, [(1 - level) / 2, (1 + level) / 2])
     return centre, lo, hi
 
 
