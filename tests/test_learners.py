@@ -263,7 +263,11 @@ RR_RAN = ran.RANConfig(capacity=4, input_dim=2, err_threshold=0.3, d_max=0.5, d_
 
 def test_transition_learners_are_those_with_observe():
     assert set(qlearning.TRANSITION_LEARNERS) == {
-        n for n, lrn in qlearning.LEARNERS.items() if lrn.observe is not None}
+        n for n, lrn in qlearning.LEARNERS.items() if lrn.observe is not None} == {
+        "rls", "ran_rls"}
+    for name in qlearning.TRANSITION_LEARNERS:  # each refuses what does not apply to it
+        with pytest.raises(ValueError, match=f"approximator = '{name}' has one weight vector"):
+            qlearning.QConfig(approximator=name)
 
 
 def test_ran_rls_without_units_is_rls_on_poly_degree_1():

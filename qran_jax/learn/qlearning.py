@@ -37,7 +37,6 @@ Q_FORMS = ("joint", "per_action")
 # the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
 STATES = ("alpha_beta", "alpha_beta_p", "observation")
 APPROXIMATORS = ("ran", *approximators.LEARNERS, "ran_rls")  # the learners of ``LEARNERS``
-TRANSITION_LEARNERS = ("rls", "ran_rls")  # ``Learner.observe``: they bootstrap themselves
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
 RANGE_TOL = 0.01
@@ -372,6 +371,10 @@ LEARNERS: dict[str, learner.Learner] = {
     **approximators.LEARNERS,
     "ran_rls": ran_rls.LEARNER,  # Q-RAN with a global part (issue 43)
 }
+
+
+# The learners of whole transitions (``Learner.observe``): they bootstrap themselves.
+TRANSITION_LEARNERS = tuple(n for n, lrn in LEARNERS.items() if lrn.observe is not None)
 
 
 def learner_of(config: QConfig) -> learner.Learner:
