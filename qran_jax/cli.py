@@ -88,13 +88,17 @@ def _run(args: argparse.Namespace) -> int:
               f"{_one_line(Path(args.config).stem)}` runs its parts)",
               file=sys.stderr)
     out, saver = _checkpointing(args, config.to_dict())
-    if config.experiment.eval_at and saver is not None:
+    waits = config.experiment.eval_at or any(c.qlearning.refit_every
+                                             for _, c in cfg_mod.conditions(config))
+    if waits and saver is not None:
         if args.resume:
-            raise UsageError("--resume: a run with experiment.eval_at writes no checkpoints "
-                             "(learning curves are not checkpointed yet); start it over")
+            raise UsageError("--resume: a run with experiment.eval_at or qlearning.refit_every "
+                             "writes no checkpoints (runs that wait at points are not "
+                             "checkpointed yet); start it over")
         saver = None
-        print("qran: note: experiment.eval_at: this run writes no checkpoints (learning curves "
-              "are not checkpointed yet)", file=sys.stderr)
+        print("qran: note: experiment.eval_at or qlearning.refit_every: this run writes no "
+              "checkpoints (runs that wait at points are not checkpointed yet)",
+              file=sys.stderr)
     if out.exists() and not args.force:
         raise UsageError(f"output directory {out} exists; pass --force to replace it")
     res = engine.run(config, progress=not args.quiet, saver=saver)

@@ -74,7 +74,7 @@ def test_rls_in_order_equals_a_float64_numpy_recursion():
     data = _transitions(60, seed=1, terminal=False)
     want = _numpy_rls(data, RLS_Q.rls_ridge)
     np.testing.assert_allclose(_through_learn(data, RLS_Q), want, rtol=2e-3, atol=2e-4)
-    cfg = approximators.rls_features(RLS_Q, 2)
+    cfg = approximators.features_of(RLS_Q, 2)
     np.testing.assert_allclose(batch.rls_q(cfg, data, RLS_Q.rls_ridge), want, rtol=2e-3,
                                atol=2e-4)
 
@@ -88,7 +88,7 @@ def test_rls_on_terminal_transitions_is_the_ridge_solve_lstd_gives():
     want = np.linalg.solve(phi.T @ phi + ridge * np.eye(6),
                            phi.T @ np.asarray(data.reward, np.float64))
     np.testing.assert_allclose(_through_learn(data, RLS_Q), want, rtol=1e-3, atol=1e-4)
-    lstd = batch.lstdq(approximators.rls_features(RLS_Q, 2), data, ridge,
+    lstd = batch.lstdq(approximators.features_of(RLS_Q, 2), data, ridge,
                        lambda c, rows: batch.greedy_next(c, rows, jnp.zeros(6)))
     np.testing.assert_allclose(lstd, want, rtol=1e-3, atol=1e-4)
 
@@ -102,7 +102,7 @@ def test_rls_q_values_and_stats():
     assert float(info.td_error) == 1.0 and not bool(info.inserted)
     q = qlearning.q_values(RAN, net, RLS_Q, s)
     theta = net.rls.inv @ net.rls.b
-    np.testing.assert_allclose(q, feat.all_q_features(approximators.rls_features(RLS_Q, 2), s)
+    np.testing.assert_allclose(q, feat.all_q_features(approximators.features_of(RLS_Q, 2), s)
                                @ theta, rtol=1e-6)
     assert float(q[1]) > 0.9 and float(q[0]) == 0.0  # action 1's weights alone moved
     stats = qlearning.net_stats(RLS_Q, net)
@@ -123,8 +123,8 @@ def test_rls_refuses_what_does_not_apply(extra, says, capsys):
     assert says in capsys.readouterr().err
 
 
-def test_rls_features_follow_the_config():
-    cfg = approximators.rls_features(dataclasses.replace(RLS_Q, features="grid"), 2)
+def test_linear_features_follow_the_config():
+    cfg = approximators.features_of(dataclasses.replace(RLS_Q, features="grid"), 2)
     assert cfg.kind == "grid" and cfg.n_actions == 2 and feat.n_features(cfg) == 2 * 15**2
 
 
@@ -264,7 +264,7 @@ RR_RAN = ran.RANConfig(capacity=4, input_dim=2, err_threshold=0.3, d_max=0.5, d_
 def test_transition_learners_are_those_with_observe():
     assert set(qlearning.TRANSITION_LEARNERS) == {
         n for n, lrn in qlearning.LEARNERS.items() if lrn.observe is not None} == {
-        "rls", "ran_rls"}
+        "rls", "lms", "lstdq", "lspi", "mc", "bc", "ran_rls"}
     for name in qlearning.TRANSITION_LEARNERS:  # each refuses what does not apply to it
         with pytest.raises(ValueError, match=f"approximator = '{name}' has one weight vector"):
             qlearning.QConfig(approximator=name)

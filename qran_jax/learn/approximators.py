@@ -99,20 +99,21 @@ class RLSState(NamedTuple):
     n_updates: jax.Array
 
 
-def rls_features(config: Any, m: int) -> feat.FeatureConfig:
-    """The fixed features of the "rls" learner over a state of ``m`` components."""
+def features_of(config: Any, m: int) -> feat.FeatureConfig:
+    """The fixed features (``config.features``) of the linear learners ("rls", "lms" and the
+    batch ones of ``batch_learners``) over a state of ``m`` components."""
     return feat.FeatureConfig(kind=config.features, dim=m, n_actions=len(config.actions),
                               degree=config.poly_degree, tile_tilings=config.tile_tilings,
                               tile_per_dim=config.tile_per_dim)
 
 
 def _rls_init(ran_config: Any, config: Any, key: jax.Array, m: int) -> RLSState:
-    d = feat.n_features(rls_features(config, m))
+    d = feat.n_features(features_of(config, m))
     return RLSState(batch.rls_init(d, config.rls_ridge), jnp.zeros((), jnp.int32))
 
 
 def _rls_q(ran_config: Any, config: Any, net: RLSState, s: jax.Array) -> jax.Array:
-    fc = rls_features(config, s.shape[-1])
+    fc = features_of(config, s.shape[-1])
     return feat.all_q_features(fc, s) @ (net.rls.inv @ net.rls.b)
 
 
@@ -122,7 +123,7 @@ def _rls_observe(ran_config: Any, config: Any, net: RLSState, s: jax.Array, acti
     """One transition of recursive LSTDQ (``batch.rls_step`` with the greedy next features of
     the current solution); the info's TD error is the one before the step, against the
     greedy bootstrap r + discount max_u Q(s', u)."""
-    fc = rls_features(config, s.shape[-1])
+    fc = features_of(config, s.shape[-1])
     theta = net.rls.inv @ net.rls.b
     x, every = feat.q_features(fc, s, action), feat.all_q_features(fc, s_next)
     q_next = every @ theta
@@ -140,4 +141,43 @@ def _rls_stats(config: Any, net: RLSState) -> NetStats:
 RLS = Learner(init=_rls_init, q=_rls_q, fit=None, observe=_rls_observe, advance=unchanged,
               stats=_rls_stats)
 
-LEARNERS = {"mlp": MLP, "tiles": TILES, "poly": POLY, "rls": RLS}
+
+class LinearQ(NamedTuple):
+    """A linear Q over fixed features, Q(s, a) = theta . phi(s, a), and the transitions seen."""
+
+    theta: jax.Array
+    n_updates: jax.Array
+
+
+def linear_init(ran_config: Any, config: Any, key: jax.Array, m: int) -> LinearQ:
+    """theta = 0: Q = 0 everywhere."""
+    d = feat.n_features(features_of(config, m))
+    return LinearQ(jnp.zeros(d, jnp.float32), jnp.zeros((), jnp.int32))
+
+
+def linear_q(ran_config: Any, config: Any, net: LinearQ, s: jax.Array) -> jax.Array:
+    """[A] theta . phi(s, a) of every action."""
+    return feat.all_q_features(features_of(config, s.shape[-1]), s) @ net.theta
+
+
+def linear_stats(config: Any, net: LinearQ) -> NetStats:
+    """The basis functions in use (D, the features' length) and the transitions seen."""
+    return NetStats(jnp.asarray(net.theta.shape[-1], jnp.int32), net.n_updates,
+                    jnp.zeros((), bool))
+
+
+def _lms_observe(ran_config: Any, config: Any, net: LinearQ, s: jax.Array, action: jax.Array,
+                 reward: jax.Array, s_next: jax.Array, discount: jax.Array
+                 ) -> tuple[LinearQ, LearnInfo]:
+    """One normalized LMS step of Watkins Q-learning (``batch.lms_step``, step ``lms_lr``)."""
+    fc = features_of(config, s.shape[-1])
+    theta, delta = batch.lms_step(fc, net.theta, s, action, reward, discount, s_next,
+                                  config.lms_lr)
+    return LinearQ(theta, net.n_updates + 1), no_growth(
+        delta, delta + feat.q_features(fc, s, action) @ net.theta)
+
+
+LMS = Learner(init=linear_init, q=linear_q, fit=None, observe=_lms_observe, advance=unchanged,
+              stats=linear_stats)
+
+LEARNERS = {"mlp": MLP, "tiles": TILES, "poly": POLY, "rls": RLS, "lms": LMS}

@@ -161,14 +161,22 @@ def behaviour_cloning(cfg: feat.FeatureConfig, data: Transitions, ridge: float) 
     return _solve(*accumulate(data, part), ridge)
 
 
+def lms_step(cfg: feat.FeatureConfig, theta: jax.Array, s: jax.Array, a: jax.Array,
+             r: jax.Array, disc: jax.Array, s_next: jax.Array, lr: float | jax.Array,
+             live: jax.Array | bool = True) -> tuple[jax.Array, jax.Array]:
+    """One normalized LMS step of Watkins Q-learning: theta += lr delta phi / |phi|^2,
+    delta = R + discount max_a' Q(s', a') - Q(s, a) (``live`` False: none). Returns the new
+    theta and delta."""
+    x = feat.q_features(cfg, s, a)
+    delta = r + disc * jnp.max(feat.all_q_features(cfg, s_next) @ theta) - x @ theta
+    return theta + jnp.where(live, lr * delta / jnp.maximum(x @ x, 1e-12), 0.0) * x, delta
+
+
 def online_q(cfg: feat.FeatureConfig, data: Transitions, lr: float) -> jax.Array:
-    """Watkins Q-learning over the transitions in order, one normalized LMS step each:
-    theta += lr delta phi / |phi|^2, delta = R + discount max_a' Q(s', a') - Q(s, a)."""
+    """Watkins Q-learning over the transitions in order, one normalized LMS step each
+    (``lms_step``)."""
     def step(theta, row):
-        s, a, r, disc, s_next, live = row
-        x = feat.q_features(cfg, s, a)
-        delta = r + disc * jnp.max(feat.all_q_features(cfg, s_next) @ theta) - x @ theta
-        return theta + jnp.where(live, lr * delta / jnp.maximum(x @ x, 1e-12), 0.0) * x, None
+        return lms_step(cfg, theta, *row[:5], lr, row[5])[0], None
 
     theta0 = jnp.zeros(feat.n_features(cfg), jnp.float32)
     rows = (data.s, data.a, data.reward, data.discount, data.s_next, data.mask)
@@ -222,3 +230,60 @@ def rls_q(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array
 def greedy(cfg: feat.FeatureConfig, theta: jax.Array, s: jax.Array) -> jax.Array:
     """argmax_a theta . phi(s, a) at one state s [m] (eq. 4)."""
     return jnp.argmax(feat.all_q_features(cfg, s) @ theta)
+
+
+class Replay(NamedTuple):
+    """A fixed-capacity padded buffer of one agent's own transitions, in the order it saw
+    them (the engine's, ``agent.Agent.replay``; leading axis [C]; rows from ``count`` on are
+    empty). ``last`` marks the transition that ended its episode (a goal, a failure or a
+    time-out), where the Monte Carlo return stops; ``count`` may exceed C (those were
+    dropped: the buffer saturated)."""
+
+    s: jax.Array
+    a: jax.Array
+    reward: jax.Array
+    discount: jax.Array
+    s_next: jax.Array
+    prior_next: jax.Array
+    last: jax.Array
+    count: jax.Array
+
+
+def replay_init(capacity: int, m: int) -> Replay:
+    """An empty buffer of ``capacity`` rows of states of ``m`` components (0 rows: none)."""
+    f, i = (lambda *shape: jnp.zeros(shape, jnp.float32)), (
+        lambda: jnp.zeros((capacity,), jnp.int32))
+    return Replay(f(capacity, m), i(), f(capacity), f(capacity), f(capacity, m), i(),
+                  jnp.zeros((capacity,), bool), jnp.zeros((), jnp.int32))
+
+
+def replay_write(buf: Replay, write: jax.Array, s: jax.Array, a: jax.Array, r: jax.Array,
+                 disc: jax.Array, s_next: jax.Array, prior_next: jax.Array,
+                 last: jax.Array) -> Replay:
+    """The buffer with the transition appended at row ``count`` if ``write`` (dropped once the
+    buffer is full; ``count`` still counts it)."""
+    idx = jnp.where(write, buf.count, buf.a.shape[0])  # out of range: dropped
+
+    def put(x, v):
+        return x.at[idx].set(jnp.asarray(v, x.dtype), mode="drop")
+
+    return Replay(put(buf.s, s), put(buf.a, a), put(buf.reward, r), put(buf.discount, disc),
+                  put(buf.s_next, s_next), put(buf.prior_next, prior_next),
+                  put(buf.last, last), buf.count + write.astype(jnp.int32))
+
+
+def replay_transitions(buf: Replay) -> Transitions:
+    """The buffer as ``Transitions``: its rows in order, with the Monte Carlo return of each
+    (G = R + discount G' within an episode, stopping at its ``last`` transition) and the mask
+    of the rows written."""
+    mask = jnp.arange(buf.a.shape[0]) < buf.count
+
+    def back(g, row):
+        r, disc, last = row
+        g = r + jnp.where(last, 0.0, disc) * g
+        return g, g
+
+    ret = jax.lax.scan(back, jnp.float32(0.0), (buf.reward, buf.discount, buf.last),
+                       reverse=True)[1]
+    return Transitions(buf.s, buf.a, buf.reward, buf.discount, buf.s_next, buf.prior_next,
+                       ret, mask)

@@ -14,6 +14,12 @@ Two kinds of step:
 - ``observe``: a learner of whole transitions (s, a, r, s', discount), which forms its own
   bootstrap (recursive least-squares TD: Bradtke and Barto, 1996). The target's variants do not
   apply to it; the config says so (``qlearning.QConfig``).
+
+A batch learner (LSTDQ, LSPI, Monte Carlo regression, behaviour cloning: ``batch_learners``)
+also has ``refit``: a solve over the agent's own transitions, which the engine keeps in a
+fixed-capacity padded buffer (``batch.Replay``) and hands over when every agent has reached a
+refit point (``qlearning.QConfig.refit_every``) and before every evaluation. Its ``observe``
+only counts; its Q is the last solve's.
 """
 
 from __future__ import annotations
@@ -58,6 +64,8 @@ class Learner(NamedTuple):
         LearnInfo): a step on the transition; ``discount`` is 0 where s' is terminal.
       advance: (ran_config, config, net) -> net: eq. (11)'s external decay tick.
       stats: (config, net) -> NetStats.
+      refit: (ran_config, config, net, data) -> net: a batch learner's solve over the agent's
+        transitions (``batch.Transitions``, padded: ``mask``); None for an online learner.
     """
 
     init: Callable[..., Any]
@@ -66,6 +74,7 @@ class Learner(NamedTuple):
     observe: Callable[..., tuple[Any, LearnInfo]] | None
     advance: Callable[..., Any]
     stats: Callable[..., NetStats]
+    refit: Callable[..., Any] | None = None
 
 
 def no_growth(td_error: jax.Array, target: jax.Array) -> LearnInfo:

@@ -25,7 +25,16 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax.base.validate import check_choice, check_int, check_range
-from qran_jax.learn import approximators, learner, mlp_q, poly_q, ran, ran_rls, tiles
+from qran_jax.learn import (
+    approximators,
+    batch_learners,
+    learner,
+    mlp_q,
+    poly_q,
+    ran,
+    ran_rls,
+    tiles,
+)
 from qran_jax.learn import features as feat
 from qran_jax.learn.learner import LearnInfo, NetStats
 
@@ -36,7 +45,8 @@ TIMEOUTS = ("bootstrap", "terminal")
 Q_FORMS = ("joint", "per_action")
 # the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
 STATES = ("alpha_beta", "alpha_beta_p", "observation")
-APPROXIMATORS = ("ran", *approximators.LEARNERS, "ran_rls")  # the learners of ``LEARNERS``
+APPROXIMATORS = ("ran", *approximators.LEARNERS, *batch_learners.LEARNERS, "ran_rls")
+# (the learners of ``LEARNERS``)
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
 RANGE_TOL = 0.01
@@ -83,7 +93,12 @@ class QConfig:
         "ran_rls" (beyond the paper, issue 43: Q-RAN with a global part, ``ran_rls``: per
         action a linear part on [1, alpha, beta] plus Gaussian units grown by eqs. 8-9 on the
         TD error, every output weight by recursive least-squares TD; ``ran.capacity`` units
-        per action; the same restrictions as "rls").
+        per action; the same restrictions as "rls") or "lms" (beyond the paper: a linear Q over
+        ``features`` by one normalized LMS step of ``lms_lr`` per transition: the ladder's
+        online estimator) or a batch learner of ``batch_learners`` over ``features`` ("lstdq",
+        "lspi", "mc", "bc": the ladder's estimators, solved over the agent's own transitions
+        at the refit points, ``refit_every``, and before every evaluation; ridge
+        ``rls_ridge``); the same restrictions as "rls".
       mlp_hidden: hidden layer sizes of the MLP (static).
       mlp_lr: the MLP optimizer's step size.
       mlp_optimizer: "adam" or "sgd" (optax).
@@ -97,7 +112,18 @@ class QConfig:
       features: the "rls" learner's fixed features (``features.KINDS``: "poly" of
         ``poly_degree``, "grid", "tiles" of ``tile_tilings`` x ``tile_per_dim``, "dueling";
         static).
-      rls_ridge: the "rls" learner's ridge: its solve starts from (ridge I)^-1 (> 0).
+      rls_ridge: the least-squares learners' ridge ("rls": its solve starts from
+        (ridge I)^-1; "lstdq", "lspi", "mc", "bc": added to the normal equations' diagonal;
+        > 0).
+      lms_lr: the "lms" learner's normalized LMS step (1 moves Q(s, a) onto the target).
+      lspi_iterations: "lspi"'s LSTDQ solves of its own greedy policy after the behaviour's
+        (static).
+      replay_capacity: rows of a batch learner's transition buffer (static); 0: every
+        transition its training can make (``replay_rows``). More are dropped, and the net
+        counts as saturated.
+      refit_every: a batch learner's solve also after every this many training episodes (every
+        agent waits there: ``engine``), as ``behaviour_after`` needs; 0: only before each
+        evaluation (static).
       advantage: beyond the paper (issue 24): Baird's advantage learning, the action-gap
         increasing operator of Bellemare et al. (2016): the target of eq. (5) minus
         ``advantage * (max_u Q(s, u) - Q(s, a))``; 0 is Q-learning (the paper). Static: 0
@@ -144,6 +170,10 @@ class QConfig:
     poly_lr: float = 0.1
     features: str = "poly"
     rls_ridge: float = 1e-3
+    lms_lr: float = 0.1
+    lspi_iterations: int = 5
+    replay_capacity: int = 0
+    refit_every: int = 0
     advantage: float = 0.0
     clip_targets: bool = False
     double: bool = False
@@ -183,6 +213,11 @@ class QConfig:
         check_range(own, "poly_lr", self.poly_lr, 0.0, 2.0, lo_open=True)
         check_choice(own, "features", self.features, feat.KINDS)
         check_range(own, "rls_ridge", self.rls_ridge, 0.0, 1e6, lo_open=True)
+        check_range(own, "lms_lr", self.lms_lr, 0.0, 2.0, lo_open=True)
+        check_int(own, "lspi_iterations", self.lspi_iterations, 0, 100)
+        check_int(own, "replay_capacity", self.replay_capacity, 0, 2**26)
+        check_int(own, "refit_every", self.refit_every, 0)
+        self._check_batch_learner()
         self._check_transition_learner()
         check_range(own, "advantage", self.advantage, 0.0, 1.0)
         check_range(own, "fallback_margin", self.fallback_margin, 0.0, 1e6)
@@ -205,15 +240,33 @@ class QConfig:
                                  f"(5)'s target, and approximator = {name} learns whole "
                                  "transitions; allowed with it: the default (off)")
 
+    def _check_batch_learner(self) -> None:
+        """A batch learner's solve needs refit points to act on what it learned as it goes;
+        LSTDQ evaluates eq. (3)'s behaviour at one epsilon."""
+        name = repr(self.approximator)
+        batch_one = self.approximator in BATCH_LEARNERS
+        if self.refit_every and not batch_one:
+            raise ValueError(f"refit_every = {self.refit_every}: approximator = {name} learns "
+                             f"online; allowed with it: 0 (refits are for "
+                             f"{', '.join(BATCH_LEARNERS)})")
+        if batch_one and self.behaviour_after and not self.refit_every:
+            raise ValueError(f"behaviour_after = {self.behaviour_after} with approximator = "
+                             f"{name}: its Q changes only at refits; allowed with it: "
+                             "refit_every >= 1")
+        if self.approximator in ("lstdq", "lspi") and self.epsilon_decay != "constant":
+            raise ValueError(f"epsilon_decay = {self.epsilon_decay!r}: approximator = {name} "
+                             "evaluates eq. (3)'s behaviour at epsilon0; allowed with it: "
+                             "'constant'")
+
 
 jax.tree_util.register_dataclass(
     QConfig,
     data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr", "poly_lr",
-                 "rls_ridge", "fallback_margin"],
+                 "rls_ridge", "lms_lr", "fallback_margin"],
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
                  "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
                  "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "features",
-                 "advantage",
+                 "lspi_iterations", "replay_capacity", "refit_every", "advantage",
                  "clip_targets",
                  "double", "decision_period", "behaviour_after"],
 )
@@ -369,12 +422,26 @@ LEARNERS: dict[str, learner.Learner] = {
     "ran": learner.Learner(init=_ran_init, q=_ran_q, fit=_ran_fit, observe=None,
                            advance=_ran_advance, stats=_ran_stats),
     **approximators.LEARNERS,
+    **batch_learners.LEARNERS,
     "ran_rls": ran_rls.LEARNER,  # Q-RAN with a global part (issue 43)
 }
 
 
 # The learners of whole transitions (``Learner.observe``): they bootstrap themselves.
 TRANSITION_LEARNERS = tuple(n for n, lrn in LEARNERS.items() if lrn.observe is not None)
+# The learners solved over the agent's own transitions (``Learner.refit``).
+BATCH_LEARNERS = tuple(n for n, lrn in LEARNERS.items() if lrn.refit is not None)
+
+
+def replay_rows(config: QConfig, n_episodes: int, t_max: int) -> int:
+    """Rows of the agent's transition buffer: 0 for an online learner; a batch learner's
+    ``replay_capacity``, or (0) every transition ``n_episodes`` episodes of at most ``t_max``
+    steps can give, one per decision (``decision_period``)."""
+    if config.approximator not in BATCH_LEARNERS:
+        return 0
+    if config.replay_capacity:
+        return config.replay_capacity
+    return n_episodes * -(-(t_max + 1) // config.decision_period)
 
 
 def learner_of(config: QConfig) -> learner.Learner:

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax import tasks
-from qran_jax.learn import qlearning, ran
+from qran_jax.learn import batch, qlearning, ran
 from qran_jax.run.config import DISCRETE, FALLBACK, Config, SupervisedConfig
 from qran_jax.tasks import protocol
 
@@ -126,7 +126,8 @@ class Agent(NamedTuple):
 
     ``net`` is the Q-network (``qlearning.QNet``: a RAN, per-action RANs or an MLP); ``health``
     counts what the health measures need (``qlearning.HealthLog``; it changes no other number);
-    ``option`` is the action held under a decision period (``Option``).
+    ``option`` is the action held under a decision period (``Option``); ``replay`` the
+    agent's own transitions for a batch learner (``batch.Replay``; no rows for the others).
     """
 
     env_state: Any
@@ -141,6 +142,7 @@ class Agent(NamedTuple):
     log: EpisodeLog
     health: qlearning.HealthLog
     option: Option
+    replay: batch.Replay
 
 
 def task_of(cond: Condition) -> protocol.Task:
@@ -226,6 +228,39 @@ def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward
     return net, linfo
 
 
+def _record(c: Condition, agent: Agent, option: Option, s: jax.Array, a: jax.Array,
+            reward: jax.Array, obs_next: jax.Array, term: jax.Array, trunc: jax.Array
+            ) -> batch.Replay:
+    """The agent's buffer with the step's transition for a batch learner (``batch.Replay``):
+    every step's, or under a decision period the option's at its end (its reward sum and
+    gamma^k, from its decision state), as ``qlearning.learn`` saw it (scaled reward, no
+    bootstrap from a terminal s'), with the prior's action at s' (LSTDQ's behaviour)."""
+    if agent.replay.a.shape[0] == 0:  # an online learner keeps no transitions (static)
+        return agent.replay
+    s_next = learner_state(c, obs_next)
+    k = jnp.ones((), jnp.int32)
+    write = jnp.ones((), bool)
+    if c.q.decision_period > 1:
+        s, a, reward, k, write = option.s0, option.held, option.ret, option.k, option.left <= 0
+    terminal = term | (trunc & (c.q.timeout == "terminal"))
+    disc = jnp.where(terminal, 0.0, c.q.gamma ** k.astype(jnp.float32))
+    q_next = qlearning.q_values(c.ran, agent.net, c.q, s_next)
+    prior_next = _prior_action(c, agent.prior_net, obs_next, q_next)
+    return batch.replay_write(agent.replay, write, s, a, reward * c.q.reward_scale, disc,
+                              s_next, prior_next, term | trunc)
+
+
+def refit(setup: Setup, agent: Agent) -> Agent:
+    """The agent with its batch learner solved over its buffer (``Learner.refit``); others
+    unchanged."""
+    c = setup.cond
+    solve = qlearning.learner_of(c.q).refit
+    if solve is None:
+        return agent
+    return agent._replace(net=solve(c.ran, c.q, agent.net,
+                                    batch.replay_transitions(agent.replay)))
+
+
 class PendingReset(NamedTuple):
     """An agent step's episode end, whose reset ``advance`` leaves to ``reset_done``."""
 
@@ -283,6 +318,7 @@ def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None
                                           k_learn)
     else:
         net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc, k_learn)
+    replay = _record(c, agent, option, s, a, reward, obs, term, trunc)
     health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
                                      return_bounds(c))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
@@ -294,7 +330,7 @@ def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None
         diverged=diverged,
         log=_log_episode(agent._replace(ep_return=ep_return, diverged=diverged), done,
                          info["goal"], qlearning.net_stats(c.q, net), n_episodes),
-        health=health, option=option,
+        health=health, option=option, replay=replay,
     )
     active = agent.episode < (n_episodes if limit is None else limit)
     # A frozen agent's episode index is out of range, so its log write was dropped already:
@@ -339,6 +375,8 @@ def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
         ep_return=jnp.zeros((), jnp.result_type(float)), ep_steps=jnp.zeros((), jnp.int32),
         diverged=jnp.zeros((), bool), log=log, health=qlearning.init_health(),
         option=init_option(c),
+        replay=batch.replay_init(qlearning.replay_rows(c.q, n_episodes, c.env.t_max),
+                                 state_dim(c)),
     )
 
 

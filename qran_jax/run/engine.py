@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax.learn import ran
+from qran_jax.learn import qlearning, ran
 from qran_jax.run import cpu_tuning, policy_probe, sharding
 from qran_jax.run.agent import (
     Agent,
@@ -41,6 +41,7 @@ from qran_jax.run.agent import (
     init_agent,
     needs_supervised,
     program_names,
+    refit,
     reset_done,
     return_bounds,
     task_of,
@@ -141,6 +142,13 @@ def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int,
         return jax.lax.scan(body, agents, None, length=n_steps)[0]
 
     return sharding.per_device(local)(setups, agents)
+
+
+@cpu_tuning.jit(donate_argnames="agents")
+def refit_batch(setups: Setup, agents: Agent) -> Agent:
+    """``agent.refit`` for every agent (a batch learner's solve over its own transitions);
+    ``agents`` is donated."""
+    return sharding.per_device(jax.vmap(lambda s, a: refit(with_keys(s), a)))(setups, agents)
 
 
 @cpu_tuning.jit(static_argnames=("n_poses", "names"))
@@ -280,13 +288,26 @@ class Program:
 
     def chunk(self, setups: Setup, agents: Agent, until: int | None = None) -> Agent:
         """One compiled training chunk of ``experiment.chunk_steps`` (``agents`` is donated);
-        with ``experiment.eval_at`` the agents wait after ``until`` episodes (a traced limit:
-        one program for every point)."""
+        the agents wait after ``until`` episodes (all of them if None; a traced limit: one
+        program for every point of ``waits``)."""
         exp = self.experiment
-        if not exp.eval_at:
-            return chunk_batch(setups, agents, exp.chunk_steps, exp.train_episodes)
         limit = jnp.int32(exp.train_episodes if until is None else until)
         return chunk_batch(setups, agents, exp.chunk_steps, exp.train_episodes, limit)
+
+    def waits(self, group: Group) -> tuple[int, ...]:
+        """The training episodes at which every agent of the group waits for the others: the
+        learning curve's points (``experiment.eval_at``) and a batch learner's refit points
+        (``qlearning.refit_every``)."""
+        exp, every = self.experiment, group.conditions[0].q.refit_every
+        return tuple(sorted({*exp.eval_at, *(range(every, exp.train_episodes, every)
+                                             if every else ())}))
+
+    def refit(self, group: Group, setups: Setup, agents: Agent) -> Agent:
+        """The agents with a batch learner solved over its transitions (``refit_batch``;
+        ``agents`` is donated); the others as they are (nothing compiled)."""
+        if group.conditions[0].q.approximator not in qlearning.BATCH_LEARNERS:
+            return agents
+        return refit_batch(setups, agents)
 
     @property
     def needs_x64(self) -> bool:
@@ -535,14 +556,16 @@ class Program:
         """
         setups = self.setups(group)
         curves = None
-        if self.experiment.eval_at:
+        if self.waits(group):
             if saver is not None:
-                raise ConfigError("[experiment] eval_at: learning curves are not checkpointed "
-                                  "yet; allowed with it: --checkpoint-every 0, no --resume")
+                raise ConfigError("[experiment] eval_at, [qlearning] refit_every: runs that "
+                                  "wait at points are not checkpointed yet; allowed with them: "
+                                  "--checkpoint-every 0, no --resume")
             agents, curves = self.train_curve(group, setups, progress)
         else:
             agents = (self.train(group, setups, progress) if saver is None
                       else self._train_saved(index, group, setups, progress, saver))
+        agents = self.refit(group, setups, agents)
         outcomes, trajectories = self.evaluate(group, setups, agents)
         # In full buffers the probe's grids are the numbers of a fixed capacity (``full_slots``),
         # and the saved nets have one shape per config, whatever the slots training grew to.
@@ -556,19 +579,23 @@ class Program:
     def train_curve(self, group: Group, setups: Setup,
                     progress: Callable[[int, int], None] | None = None
                     ) -> tuple[Agent, dict[str, Outcome]]:
-        """``train`` with a greedy evaluation at each of ``experiment.eval_at``: the agents
-        wait there (``chunk``'s limit) until every one has reached it, are evaluated, and go on
-        from where they were. Returns the trained agents and controller -> ``Outcome`` of
-        [agents, K, P] host arrays of the learned controllers (``curve_controllers``)."""
+        """``train`` with a stop at each of ``waits``: the agents wait there (``chunk``'s limit)
+        until every one has reached it; a batch learner is solved (``refit``) and, at a point
+        of ``experiment.eval_at``, the learned controllers (``curve_controllers``) are
+        evaluated; then they go on from where they were. Returns the trained agents (not
+        solved after the last episode) and controller -> ``Outcome`` of [agents, K, P] host
+        arrays (None without ``eval_at``)."""
         agents, points = None, []
-        for until in self.experiment.eval_at:
+        for until in self.waits(group):
             agents = self.train(group, setups, progress, None if agents is None else (0, agents),
                                 until=until)
-            points.append(self.evaluate(group, setups, agents,
-                                        curve_controllers(self.experiment.controllers))[0])
+            agents = self.refit(group, setups, agents)
+            if until in self.experiment.eval_at:
+                points.append(self.evaluate(group, setups, agents,
+                                            curve_controllers(self.experiment.controllers))[0])
         agents = self.train(group, setups, progress, None if agents is None else (0, agents))
         curves = {c: jax.tree.map(lambda *xs: np.stack(xs, axis=1), *(p[c] for p in points))
-                  for c in points[0]}
+                  for c in points[0]} if points else None
         return agents, curves
 
     def reuse(self, group: Group, done: GroupResult, done_k: int) -> GroupResult:
