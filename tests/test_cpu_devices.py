@@ -1,7 +1,6 @@
 """qran_jax.run.cpu_devices (the CPU device count `qran` asks for) and the per-device programs.
 
-The headroom, the value probe and the ladder's evaluation split their poses, trajectories or
-seeds over the devices (``sharding.per_device``); on two CPU devices (three rows padded to four)
+The headroom and the value probe split their poses or trajectories over the devices (``sharding.per_device``); on two CPU devices (three rows padded to four)
 they must give the one-device numbers to the bit. The engine's training and evaluation are
 checked on four devices in tests/test_engine.py.
 """
@@ -71,26 +70,21 @@ PROBES = textwrap.dedent("""
     from qran_jax.run import cpu_devices
     cpu_devices.apply()
     import jax, jax.numpy as jnp, numpy as np
-    from qran_jax.study import headroom, ladder, value_probe
+    from qran_jax.study import headroom, value_probe
     from qran_jax.tasks import docking
     from qran_jax.tasks.docking.controllers import ControllerParams
     env = dataclasses.replace(docking.EnvParams(), t_max=90, start_distance_m=0.5)
     cp, acts, key = ControllerParams(), (-8.0, 8.0), jax.random.key(3)
     imp, base = headroom.headroom(env, cp, acts, 0.99, key, 3, period=2)
     probe = value_probe.action_gaps(env, cp, acts, 0.99, key, 3, 2)
-    seeds = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(3))
-    out = ladder.evaluate(key, seeds, env, cp, acts, ladder.NO_FEATURES,
-                          jnp.zeros((3, ladder.feat.n_features(ladder.NO_FEATURES))), 1,
-                          2, "behaviour")
     arrays = {"imp_steps": imp.steps, "imp_ret": imp.ret, "imp_gaps": imp.gaps,
-              "base_steps": base.steps, "q": probe.q, "obs": probe.obs, "length": probe.length,
-              "eval_goal": out.goal, "eval_steps": out.steps}
+              "base_steps": base.steps, "q": probe.q, "obs": probe.obs, "length": probe.length}
     print(jax.device_count())
     print(json.dumps({k: np.asarray(v).tolist() for k, v in arrays.items()}))
 """)
 
 
-# two fresh interpreters compiling three probes each (~40 s); the engine on four devices
+# two fresh interpreters compiling two probes each (~30 s); the engine on four devices
 # (tests/test_engine.py) keeps sharding in the unit suite
 @pytest.mark.slow
 def test_probes_on_two_devices_equal_one_device():

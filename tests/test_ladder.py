@@ -22,43 +22,57 @@ ENV = EnvParams(sensing="ideal", start_distance_m=0.3, heading_offset_range_deg=
 GAMMA = 0.99
 
 
-def test_options_sum_the_held_steps_by_hand():
-    # 7 steps, the episode ends (terminated) at step 4; hold 3: decisions at 0 and 3 (6 is past
-    # the end).
-    t = 7
-    r = np.array([-1.0, -2.0, -3.0, -4.0, 10.0, 0.0, 0.0], np.float32)
-    live = np.arange(t) <= 4
-    steps = ladder._Step(
-        s=jnp.arange(t, dtype=jnp.float32)[:, None] * jnp.ones((1, 2)),
-        a=jnp.asarray([1, 1, 1, 0, 0, 0, 0], jnp.int32), r=jnp.asarray(r),
-        s_next=(jnp.arange(t, dtype=jnp.float32)[:, None] + 1) * jnp.ones((1, 2)),
-        prior_next=jnp.asarray([0, 1, 0, 1, 1, 0, 0], jnp.int32),
-        terminated=jnp.asarray(np.arange(t) == 4), live=jnp.asarray(live),
-        decision=jnp.asarray((np.arange(t) % 3 == 0) & live))
-    g = 0.5
-    opt = ladder.options(steps, g, 3)
-    np.testing.assert_array_equal(np.asarray(opt.mask), [True, True, False])
-    np.testing.assert_allclose(np.asarray(opt.reward)[:2], [-1 - 2 * g - 3 * g**2, -4 + 10 * g])
-    np.testing.assert_allclose(np.asarray(opt.discount)[:2], [g**3, 0.0])  # the second ends
-    np.testing.assert_allclose(np.asarray(opt.s_next)[:2, 0], [3.0, 5.0])
-    np.testing.assert_array_equal(np.asarray(opt.prior_next)[:2], [0, 1])
-    np.testing.assert_array_equal(np.asarray(opt.a)[:2], [1, 0])
-    ret = [sum(g**i * r[k + i] for i in range(5 - k)) for k in (0, 3)]
-    np.testing.assert_allclose(np.asarray(opt.ret)[:2], ret, rtol=1e-6)
+ENGINE_TINY = """
+[experiment]
+name = "tiny"
+seeds = 2
+train_episodes = 2
+eval_poses = 4
+chunk_steps = 100
+trajectory_seeds = 0
+controllers = ["qran", "linear_discrete"]
+[env]
+profile = "plain"
+dynamics = "kinematic"
+sensing = "ideal"
+start_distance_m = 0.3
+t_max = 300
+[qlearning]
+approximator = "lstdq"
+q_form = "per_action"
+"""
 
 
-def test_collected_data_follow_the_prior_without_exploration():
-    data = ladder.collect(jax.random.key(0), ENV, CP, ACTIONS, jnp.float32(GAMMA),
-                          jnp.float32(0.0), 1, 3)
-    m = np.asarray(data.mask)
-    assert m.sum() > 10 and data.mask.shape == (3 * ENV.t_max,)
-    s, s_next = np.asarray(data.s), np.asarray(data.s_next)
-    # the prior's action at s' is the next transition's action (epsilon 0: the behaviour is pi)
-    rows = np.nonzero(m)[0]
-    follow = rows[:-1][np.diff(rows) == 1]
-    np.testing.assert_array_equal(np.asarray(data.prior_next)[follow],
-                                  np.asarray(data.a)[follow + 1])
-    np.testing.assert_allclose(s_next[follow], s[follow + 1], atol=1e-6)  # fused otherwise
+def _trained(tmp_path, *sets: str):
+    from qran_jax.run import config as C
+    from qran_jax.run import engine
+
+    path = tmp_path / "tiny.toml"
+    path.write_text(ENGINE_TINY)
+    prog = engine.build(C.load(path, list(sets)))
+    group = prog.groups[0]
+    setups = prog.setups(group)
+    return prog, group, setups, prog.train(group, setups)
+
+
+def _rows(agents, i: int) -> dict[str, np.ndarray]:
+    r = agents.replay
+    n = int(np.asarray(r.count)[i])
+    return {k: np.asarray(getattr(r, k))[i, :n] for k in r._fields if k != "count"}
+
+
+def test_option_rows_sum_the_held_steps_and_chain_within_episodes(tmp_path):
+    *_, agents = _trained(tmp_path, "qlearning.decision_period=3", "qlearning.epsilon0=0")
+    rows, g = _rows(agents, 0), 0.99
+    inner = ~rows["last"]
+    # every step but the goal's is rewarded r_s = -0.001 (Table I): a full option's sum
+    np.testing.assert_allclose(rows["reward"][inner], -0.001 * (1 + g + g**2), rtol=1e-5)
+    np.testing.assert_allclose(rows["discount"][inner], g**3, rtol=1e-5)
+    follow = np.nonzero(inner[:-1])[0]
+    np.testing.assert_allclose(rows["s_next"][follow], rows["s"][follow + 1], atol=1e-6)
+    # epsilon 0: the behaviour is the prior, so the prior's action at s' is the next choice
+    np.testing.assert_array_equal(rows["prior_next"][follow], rows["a"][follow + 1])
+    assert rows["last"].sum() == 2
 
 
 def _prior_theta() -> np.ndarray:
@@ -67,21 +81,14 @@ def _prior_theta() -> np.ndarray:
     return np.array([0.0, 0.0, 0.0, 0.0, CP.k_alpha * 80.0, CP.k_beta * 60.0], np.float32)
 
 
-def test_the_prior_written_as_poly1_weights_evaluates_as_the_behaviour_policy():
-    root = jax.random.key(0)
-    seeds = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.arange(2))
-    cfg = feat.FeatureConfig(kind="poly", degree=1)
-    th = jnp.asarray(np.stack([_prior_theta()] * 2))
-    compiled = ladder._evaluate._jitted._cache_size
-    before = compiled()
-    learned = ladder.evaluate(root, seeds, ENV, CP, ACTIONS, cfg, th, 1, 4, "learned")
-    base = ladder.evaluate(root, seeds, ENV, CP, ACTIONS, cfg, th, 1, 4, "behaviour")
-    linear = ladder.evaluate(root, seeds, ENV, CP, ACTIONS, cfg, th, 3, 4, "linear")
-    assert compiled() == before + 1  # the controller and H are data
-    assert np.asarray(base.goal).any()
-    # the discretized prior and eq. (15) itself are different controllers
-    assert not np.array_equal(np.asarray(linear.steps), np.asarray(base.steps))
-    np.testing.assert_array_equal(np.asarray(learned.goal), np.asarray(base.goal))
+def test_the_prior_written_as_poly1_weights_evaluates_as_the_behaviour_policy(tmp_path):
+    prog, group, setups, agents = _trained(tmp_path)
+    theta = jnp.broadcast_to(jnp.asarray(_prior_theta()), agents.net.theta.shape)
+    agents = agents._replace(net=agents.net._replace(theta=theta))
+    outcomes, _ = prog.evaluate(group, setups, agents)
+    learned, base = outcomes["qran"], outcomes["linear_discrete"]
+    assert np.asarray(base.success).any()
+    np.testing.assert_array_equal(np.asarray(learned.success), np.asarray(base.success))
     np.testing.assert_array_equal(np.asarray(learned.steps), np.asarray(base.steps))
     angles = ladder.line_angle_deg(np.stack([_prior_theta(), -_prior_theta()]), CP, ENV)
     np.testing.assert_allclose(angles, [0.0, 180.0], atol=1e-3)
@@ -90,8 +97,29 @@ def test_the_prior_written_as_poly1_weights_evaluates_as_the_behaviour_policy():
     x = 2 * s - 1
     pi = (CP.k_alpha * 80 * x[:, 0] + CP.k_beta * 60 * x[:, 1] > 0).astype(int)
     truth = np.where(np.arange(40) % 4 == 0, -1.0, 1.0)
-    agree = ladder.sign_agreement(cfg, th[:1], s, truth, pi)
+    cfg = feat.FeatureConfig(kind="poly", degree=1)
+    agree = ladder.sign_agreement(cfg, jnp.asarray(_prior_theta())[None], s, truth, pi)
     assert agree == pytest.approx(30 / 40)
+
+
+def test_a_cell_is_the_claims_config_with_its_learner():
+    from qran_jax.run import config as C
+
+    spec = ladder.load_spec(reproduce_plan.LADDER_FILE)
+    cell = next(c for c in spec.cells if c.name == "poly1-lspi-h5")
+    base = C.load(reproduce_plan.CONFIG_DIR / f"{spec.config}.toml")
+    cfg = ladder.cell_config(base, cell, spec, 4)
+    q = cfg.qlearning
+    assert (q.approximator, q.features, q.poly_degree, q.decision_period) == (
+        "lspi", "poly", 1, 5)
+    assert (q.lspi_iterations, q.rls_ridge, q.prior) == (spec.lspi_iterations, spec.ridge,
+                                                         base.qlearning.prior)
+    assert cfg.experiment.controllers == ("linear", "linear_discrete", "qran")
+    assert cfg.experiment.seeds == cfg.experiment.trajectory_seeds == 4
+    assert cfg.env == base.env  # the claim's task as it is
+    loaded = C.load(reproduce_plan.CONFIG_DIR / f"{spec.config}.toml",
+                    [f"{k}={v!r}" for k, v in ladder.cell_sets(cell, spec).items()])
+    assert loaded.qlearning == q  # the same run through `qran run --set`
 
 
 @pytest.mark.parametrize("text, message", [

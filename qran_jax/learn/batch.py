@@ -86,18 +86,24 @@ NextFeatures = Callable[[feat.FeatureConfig, Transitions], jax.Array]
 def accumulate(data: Transitions, part: Callable[[Transitions], tuple[jax.Array, jax.Array]],
                chunk: int = CHUNK) -> tuple[jax.Array, jax.Array]:
     """Sums ``part(rows) -> (matrix, vector)`` over chunks of ``chunk`` rows (padding rows
-    masked), so that no [T, D] feature array is ever held whole."""
+    masked), so that no [T, D] feature array is ever held whole; the chunks after the last
+    real row (a padded buffer's empty tail) are skipped."""
     t = data.mask.shape[0]
     pad = -t % chunk
     padded = jax.tree.map(lambda x: jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1)), data)
     chunks = jax.tree.map(lambda x: x.reshape(-1, chunk, *x.shape[1:]), padded)
     first = jax.tree.map(lambda x: x[0], chunks)
     zero = jax.tree.map(jnp.zeros_like, part(first))
+    rows = jnp.max(jnp.where(data.mask, jnp.arange(t) + 1, 0))  # past the last real row
+    n = (rows + chunk - 1) // chunk
 
-    def body(acc, rows):
-        return jax.tree.map(jnp.add, acc, part(rows)), None
+    def body(loop):
+        i, acc = loop
+        rows = jax.tree.map(lambda x: x[i], chunks)
+        return i + 1, jax.tree.map(jnp.add, acc, part(rows))
 
-    return jax.lax.scan(body, zero, chunks)[0]
+    return jax.lax.while_loop(lambda loop: loop[0] < n, body, (jnp.zeros((), jnp.int32),
+                                                                zero))[1]
 
 
 def _solve(a: jax.Array, b: jax.Array, ridge: float) -> jax.Array:

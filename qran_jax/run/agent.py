@@ -229,19 +229,21 @@ def _learn(c: Condition, net: qlearning.QNet, s: jax.Array, a: jax.Array, reward
 
 
 def _record(c: Condition, agent: Agent, option: Option, s: jax.Array, a: jax.Array,
-            reward: jax.Array, obs_next: jax.Array, term: jax.Array, trunc: jax.Array
-            ) -> batch.Replay:
-    """The agent's buffer with the step's transition for a batch learner (``batch.Replay``):
-    every step's, or under a decision period the option's at its end (its reward sum and
-    gamma^k, from its decision state), as ``qlearning.learn`` saw it (scaled reward, no
-    bootstrap from a terminal s'), with the prior's action at s' (LSTDQ's behaviour)."""
+            reward: jax.Array, obs_next: jax.Array, term: jax.Array, trunc: jax.Array,
+            active: jax.Array) -> batch.Replay:
+    """The agent's buffer with the step's transition for a batch learner (``batch.Replay``;
+    none from a frozen agent, ``active`` False): every step's, or under a decision period the
+    option's at its end (its reward sum and gamma^k, from its decision state), as
+    ``qlearning.learn`` saw it (scaled reward, no bootstrap from a terminal s'), with the
+    prior's action at s' (LSTDQ's behaviour)."""
     if agent.replay.a.shape[0] == 0:  # an online learner keeps no transitions (static)
         return agent.replay
     s_next = learner_state(c, obs_next)
     k = jnp.ones((), jnp.int32)
-    write = jnp.ones((), bool)
+    write = active
     if c.q.decision_period > 1:
-        s, a, reward, k, write = option.s0, option.held, option.ret, option.k, option.left <= 0
+        s, a, reward, k = option.s0, option.held, option.ret, option.k
+        write = active & (option.left <= 0)
     terminal = term | (trunc & (c.q.timeout == "terminal"))
     disc = jnp.where(terminal, 0.0, c.q.gamma ** k.astype(jnp.float32))
     q_next = qlearning.q_values(c.ran, agent.net, c.q, s_next)
@@ -318,7 +320,8 @@ def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None
                                           k_learn)
     else:
         net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc, k_learn)
-    replay = _record(c, agent, option, s, a, reward, obs, term, trunc)
+    active = agent.episode < (n_episodes if limit is None else limit)
+    replay = _record(c, agent, option, s, a, reward, obs, term, trunc, active)
     health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
                                      return_bounds(c))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
@@ -332,12 +335,12 @@ def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None
                          info["goal"], qlearning.net_stats(c.q, net), n_episodes),
         health=health, option=option, replay=replay,
     )
-    active = agent.episode < (n_episodes if limit is None else limit)
-    # A frozen agent's episode index is out of range, so its log write was dropped already:
-    # selecting the [n_episodes] buffers too would cost O(n_episodes) per step.
-    kept = jax.tree.map(lambda n, o: jnp.where(active, n, o), new._replace(log=None),
-                        agent._replace(log=None))
-    return kept._replace(log=new.log), PendingReset(done & active, k_reset)
+    # A frozen agent's episode index is out of range, so its log write was dropped already,
+    # and it writes no transition: selecting the [n_episodes] and [C] buffers too would cost
+    # O(n_episodes + C) per step.
+    kept = jax.tree.map(lambda n, o: jnp.where(active, n, o),
+                        new._replace(log=None, replay=None), agent._replace(log=None, replay=None))
+    return kept._replace(log=new.log, replay=replay), PendingReset(done & active, k_reset)
 
 
 def collect_demo(setup: Setup) -> tuple[jax.Array, jax.Array]:

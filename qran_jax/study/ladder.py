@@ -1,23 +1,24 @@
 """The learnability ladder (issue 30): what a learner needs to recover the behaviour policy.
 
-Q-RAN's behaviour (eq. 3 over the linear prior) does not depend on what it learns, so every
-learner can be given the *same* transitions: per seed, E episodes of eq. (3)'s behaviour are
-collected once (``collect``), and each cell of the ladder fits them with one estimator on one
-feature set (``learn/batch.py``, ``learn/features.py``) at one decision period H: the
-behaviour holds each of its choices H steps, and the learner sees option transitions (the
-discounted reward sum and gamma^k). The online learners (``online_q``, ``rls_q``) take the
-transitions in the order the robot saw them: the online run of the engine, on this data.
+Each cell of the ladder is one learner of the engine (``qlearning.LEARNERS``: an estimator of
+``learn/batch.py`` or an online one, on one feature set of ``learn/features.py``) trained by
+the engine on the claim's task for E episodes of eq. (3)'s behaviour at one decision period H
+(the behaviour holds each choice H steps; the learner sees option transitions: the discounted
+reward sum and gamma^k). Eq. (3)'s behaviour does not depend on Q, so every cell of one
+(epsilon, H) sees the same transitions, by the seeds' own training streams (common random
+numbers), and a cell of E episodes the first E of a longer one's.
 
-Each cell's greedy policy (holding its choice H steps) is evaluated from the engine's shared
-evaluation poses of the root key (``agent.POSES``) beside the behaviour policy (the prior
-discretized, each step) and the linear controller of eq. (15), with the same noise keys per seed
-and pose (paired). Per cell: success and steps with intervals over seeds and poses, the paired
-differences against the behaviour policy, the share of seeds that reach it, the learned gap's
-sign against the prior's choice at states of the behaviour's own episodes, and for poly-1 the
-angle between the learned switching line and the prior's.
+Each cell's greedy policy (holding its choice H steps) is evaluated by the engine from the
+shared evaluation poses beside the behaviour policy (the prior discretized, each step) and the
+linear controller of eq. (15), with the same noise keys per seed and pose (paired). Per cell:
+success and steps with intervals over seeds and poses, the paired differences against the
+behaviour policy, the share of seeds that reach it, the learned gap's sign against the prior's
+choice at states of the behaviour's own episodes, and for poly-1 the angle between the learned
+switching line and the prior's.
 
 ``configs/studies/ladder.toml`` lists the cells; ``qran reproduce --only ladder`` runs them into
-``DIR/runs/ladder-<cell>/ladder.json``.
+``DIR/runs/ladder-<cell>/ladder.json``, each with the ``qran run`` settings that make it
+(``engine_sets``).
 """
 
 from __future__ import annotations
@@ -37,26 +38,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from qran_jax.base.stats import rate_diff, rate_stats, steps_diff, steps_stats
-from qran_jax.learn import batch
 from qran_jax.learn import features as feat
-from qran_jax.learn.qlearning import behaviour_action
-from qran_jax.run import cpu_tuning, sharding
-from qran_jax.run.agent import POSES
+from qran_jax.run import engine
 from qran_jax.run.atomic import write_json
-from qran_jax.study.value_probe import prior_action
+from qran_jax.run.config import DISCRETE
 from qran_jax.tasks import docking
-from qran_jax.tasks.docking import EnvParams, controllers
+from qran_jax.tasks.docking import EnvParams
 from qran_jax.tasks.docking.controllers import ControllerParams
 
 ESTIMATORS = ("online", "rls", "lstdq", "lspi", "mc", "bc")
 CELL_KEYS = ("name", "features", "degree", "estimator", "episodes", "hold", "epsilon")
 SPEC_KEYS = ("about", "config", "ridge", "lr", "lspi_iterations", "eval_poses", "in_claims",
              "probe_trajectories", "cells")
-# fold_in tags of the ladder's streams
-COLLECT, EVAL_NOISE, EXPLORE = 11, 12, 13
 REACH = 0.95  # a seed "reaches the behaviour policy" at this share of its poses' successes
-NO_FEATURES = feat.FeatureConfig()  # the reference controllers' (unused) feature map
-CONTROLLERS = ("learned", "behaviour", "linear")  # what ``evaluate`` can run
 
 LADDER_ID = "ladder"  # the name `qran reproduce --only` takes
 SEEDS = 16  # seeds when `qran reproduce` is given none
@@ -164,227 +158,61 @@ def claim_spec(spec: LadderSpec, eval_poses: int) -> LadderSpec:
 
 
 # ---------------------------------------------------------------------------------------------
-# Data: eq. (3)'s behaviour, holding each choice H steps, as option transitions.
+# A cell as an engine run: the claim's config with the cell's learner, data and time scale.
 
-
-class _Step(NamedTuple):
-    s: jax.Array  # learner state before the step
-    a: jax.Array
-    r: jax.Array
-    s_next: jax.Array
-    prior_next: jax.Array
-    terminated: jax.Array
-    live: jax.Array  # the step was taken (before the episode's end)
-    decision: jax.Array  # a decision was taken at this step
-
-
-def behaviour_episode(key: jax.Array, env: EnvParams, cp: ControllerParams,
-                      actions: tuple[float, ...], epsilon: jax.Array, hold: int) -> _Step:
-    """One episode of eq. (3)'s behaviour from ``docking.reset(key)``, a choice every ``hold``
-    steps, held in between; [t_max] steps (``live`` marks those taken)."""
-    k_reset, k_noise = jax.random.split(key)
-    obs, state = docking.reset(k_reset, env)
-    acts = jnp.asarray(actions, jnp.float32)
-
-    def body(c, t):
-        obs, state, done, held = c
-        k = jax.random.fold_in(k_noise, t)
-        decide = (t % hold) == 0
-        pick = behaviour_action(jax.random.fold_in(k, EXPLORE), prior_action(obs, cp, actions),
-                                epsilon, len(actions))
-        a = jnp.where(decide, pick, held)
-        obs2, state2, r, term, trunc, _ = docking.step(k, state, acts[a], env)
-        row = _Step(docking.learner_state(obs, env), a, r, docking.learner_state(obs2, env),
-                    prior_action(obs2, cp, actions), term, ~done, decide & ~done)
-        keep = lambda new, old: jnp.where(done, old, new)  # noqa: E731
-        return (keep(obs2, obs), jax.tree.map(keep, state2, state), done | term | trunc, a), row
-
-    init = (obs, state, jnp.bool_(False), jnp.int32(0))
-    return jax.lax.scan(body, init, jnp.arange(env.t_max))[1]
-
-
-def options(steps: _Step, gamma: float, hold: int) -> batch.Transitions:
-    """The option transitions of one episode's steps: one per decision (held ``hold`` steps or
-    until the episode ends), with the discounted reward sum, gamma^k (0 if it ended in a
-    terminal state) and the Monte Carlo return from the decision to the episode's end."""
-    t_max = steps.r.shape[0]
-    live_r = jnp.where(steps.live, steps.r, 0.0)
-
-    def back(g, x):  # G_t = r_t + gamma G_{t+1}
-        g = x + gamma * g
-        return g, g
-
-    ret = jax.lax.scan(back, jnp.float32(0.0), live_r, reverse=True)[1]
-    starts = jnp.arange(0, t_max, hold)
-    offs = jnp.arange(hold)
-    idx = jnp.clip(starts[:, None] + offs[None, :], 0, t_max - 1)  # [D, H]
-    inside = (starts[:, None] + offs[None, :] < t_max) & steps.live[idx]
-    reward = jnp.sum(jnp.where(inside, gamma ** offs[None, :] * steps.r[idx], 0.0), -1)
-    n = jnp.sum(inside, -1)
-    last = idx[jnp.arange(len(starts)), jnp.maximum(n - 1, 0)]
-    disc = jnp.where(steps.terminated[last], 0.0, gamma ** n.astype(jnp.float32))
-    first = starts
-    return batch.Transitions(steps.s[first], steps.a[first], reward, disc, steps.s_next[last],
-                             steps.prior_next[last], ret[first],
-                             steps.live[first] & steps.decision[first])
-
-
-def collect(key: jax.Array, env: EnvParams, cp: ControllerParams, actions: tuple[float, ...],
-            gamma: jax.Array, epsilon: jax.Array, hold: int, episodes: int
-            ) -> batch.Transitions:
-    """One seed's data: ``episodes`` behaviour episodes as option transitions, in the order
-    they were seen, flattened to [episodes * ceil(t_max / hold)]."""
-    keys = jax.vmap(lambda e: jax.random.fold_in(jax.random.fold_in(key, COLLECT), e))(
-        jnp.arange(episodes))
-    per = jax.vmap(lambda k: options(behaviour_episode(k, env, cp, actions, epsilon, hold),
-                                     gamma, hold))(keys)
-    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), per)
-
-
-def collect_seeds(seed_keys: jax.Array, env: EnvParams, cp: ControllerParams,
-                  actions: tuple[float, ...], gamma: jax.Array, epsilon: jax.Array, hold: int,
-                  episodes: int) -> list[batch.Transitions]:
-    """``collect`` of every seed key [S] in one program, each device its share of the seeds:
-    the S seeds' data as host arrays."""
-    n = seed_keys.shape[0]
-    rows = sharding.spread(np.asarray(jax.random.key_data(seed_keys)))
-    data = sharding.gather(_collect_seeds(rows, env, cp, actions, gamma, epsilon, hold,
-                                          episodes))
-    return [jax.tree.map(lambda x, i=i: x[i], data) for i in range(n)]
-
-
-@cpu_tuning.jit(static_argnames=("actions", "hold", "episodes"))
-def _collect_seeds(seed_data: jax.Array, env: EnvParams, cp: ControllerParams,
-                   actions: tuple[float, ...], gamma: jax.Array, epsilon: jax.Array, hold: int,
-                   episodes: int) -> batch.Transitions:
-    """``collect_seeds`` of the seeds' raw key data [S, 2]."""
-    return sharding.per_device(jax.vmap(lambda k: collect(
-        jax.random.wrap_key_data(k), env, cp, actions, gamma, epsilon, hold, episodes)))(
-            seed_data)
-
-
-def compact(data: Sequence[batch.Transitions], rows: int) -> batch.Transitions:
-    """[S, T] the real transitions among each seed's first ``rows`` rows, in order, padded
-    (mask False) to one length T, the next power of two of the longest (few distinct shapes,
-    so few compiles)."""
-    kept = []
-    for d in data:
-        head = jax.tree.map(lambda x: np.asarray(x[:rows]), d)
-        kept.append(jax.tree.map(lambda x, m=head.mask: x[m], head))
-    t = 1 << max(max(len(k.mask) for k in kept) - 1, 1).bit_length()
-
-    def pad(x: np.ndarray) -> np.ndarray:
-        return np.concatenate([x, np.zeros((t - len(x), *x.shape[1:]), x.dtype)])
-
-    return jax.tree.map(lambda *xs: jnp.asarray(np.stack([pad(x) for x in xs])), *kept)
-
-
-class Knobs(NamedTuple):
-    """What an estimator reads besides the data (static: hashable)."""
-
-    features: feat.FeatureConfig
-    estimator: str
-    ridge: float
-    lr: float
-    lspi_iterations: int
-
-
-def fit(knobs: Knobs, epsilon: jax.Array, data: batch.Transitions) -> jax.Array:
-    """theta of the estimator on one seed's transitions (``epsilon``: the behaviour's, for the
-    expectation of LSTDQ and LSPI's first solve)."""
-    cfg, est = knobs.features, knobs.estimator
-    if est == "online":
-        return batch.online_q(cfg, data, knobs.lr)
-    if est == "rls":
-        return batch.rls_q(cfg, data, knobs.ridge)
-    if est == "lstdq":
-        return batch.behaviour_lstdq(cfg, data, knobs.ridge, epsilon)
-    if est == "lspi":
-        return batch.lspi(cfg, data, knobs.ridge, knobs.lspi_iterations, epsilon)
-    if est == "mc":
-        return batch.mc_regression(cfg, data, knobs.ridge)
-    return batch.behaviour_cloning(cfg, data, knobs.ridge)
-
-
-@cpu_tuning.jit(static_argnums=(0,))
-def fit_seeds(knobs: Knobs, epsilon: jax.Array, data: batch.Transitions) -> jax.Array:
-    """[S, D] ``fit`` of every seed's transitions [S, T] (one compile per knobs and T)."""
-    return jax.vmap(lambda d: fit(knobs, epsilon, d))(data)
-
-
-def knobs_of(cell: Cell, spec: LadderSpec) -> Knobs:
-    return Knobs(cell.feature_config(), cell.estimator, spec.ridge, spec.lr,
-                 spec.lspi_iterations)
-
-
-# ---------------------------------------------------------------------------------------------
-# Evaluation from the engine's shared poses, paired.
+# The engine's learner of each ladder estimator (``qlearning.LEARNERS``).
+LEARNER_OF = {"online": "lms", "rls": "rls", "lstdq": "lstdq", "lspi": "lspi", "mc": "mc",
+              "bc": "bc"}
 
 
 class Outcome(NamedTuple):
-    goal: jax.Array  # [S, P] bool
-    steps: jax.Array  # [S, P] int32
+    goal: np.ndarray  # [S, P] bool
+    steps: np.ndarray  # [S, P] int32
 
 
-def _episode(pose_key, noise_key, env, act, hold):
-    """Steps to the episode's end under ``act(obs) -> v_rot`` re-decided every ``hold`` steps:
-    (goal, steps)."""
-    obs, state = docking.reset(pose_key, env)
-
-    def body(c):
-        t, obs, state, done, goal, v = c
-        v = jnp.where(t % hold == 0, act(obs), v)
-        obs, state, _, term, trunc, info = docking.step(jax.random.fold_in(noise_key, t),
-                                                        state, v, env)
-        return t + 1, obs, state, term | trunc, info["goal"], v
-
-    init = (jnp.int32(0), obs, state, jnp.bool_(False), jnp.bool_(False), jnp.float32(0.0))
-    t, _, _, _, goal, _ = jax.lax.while_loop(lambda c: ~c[3], body, init)
-    return goal, t
+def cell_sets(cell: Cell, spec: LadderSpec) -> dict[str, Any]:
+    """The cell's ``[qlearning]`` and ``[experiment]`` values on the claim's config: the same
+    run through ``qran run CLAIM.toml --set KEY=VALUE ...``."""
+    return {"experiment.train_episodes": cell.episodes,
+            "qlearning.approximator": LEARNER_OF[cell.estimator],
+            "qlearning.q_form": "per_action", "qlearning.features": cell.features,
+            "qlearning.poly_degree": cell.degree, "qlearning.decision_period": cell.hold,
+            "qlearning.epsilon0": cell.epsilon, "qlearning.rls_ridge": spec.ridge,
+            "qlearning.lms_lr": spec.lr, "qlearning.lspi_iterations": spec.lspi_iterations}
 
 
-def evaluate(root: jax.Array, seed_keys: jax.Array, env: EnvParams, cp: ControllerParams,
-             actions: tuple[float, ...], cfg: feat.FeatureConfig, thetas: jax.Array, hold: int,
-             n_poses: int, which: str) -> Outcome:
-    """[S, P] outcomes of ``which`` ("learned": greedy on thetas [S, D], holding H steps;
-    "behaviour": the prior discretized; "linear": eq. (15)) from the shared poses of ``root``,
-    with seed s's noise keys (the same for every controller: paired). Each device runs its
-    share of the seeds (``sharding.per_device``). The controller and H are data: the three
-    controllers of one feature map share one compiled program."""
-    n = seed_keys.shape[0]
-    if np.shape(thetas) != (n, feat.n_features(cfg)):
-        raise ValueError(f"ladder.evaluate: thetas of shape {np.shape(thetas)}; the feature map "
-                         f"needs ({n}, {feat.n_features(cfg)})")
-    rows = sharding.spread((np.asarray(jax.random.key_data(seed_keys)), np.asarray(thetas)))
-    hold = hold if which == "learned" else 1
-    out = _evaluate(root, *rows, env, cp, actions, cfg, jnp.int32(hold), n_poses,
-                    jnp.int32(CONTROLLERS.index(which)))
-    return sharding.first_rows(out, n)
+def cell_config(cfg: Any, cell: Cell, spec: LadderSpec, seeds: int) -> Any:
+    """The engine config of one cell: ``cell_sets`` on the claim's ``cfg``, ``seeds`` seeds
+    (every seed's net kept, for the sign agreement and the line's angle), evaluated from
+    ``spec.eval_poses`` shared poses beside the linear controller and the behaviour policy
+    (the claim's prior discretized)."""
+    sets = cell_sets(cell, spec)
+    q = dataclasses.replace(cfg.qlearning, **{k.split(".", 1)[1]: v for k, v in sets.items()
+                                              if k.startswith("qlearning.")})
+    controllers = ("linear", behaviour_name(cfg), "qran")
+    exp = dataclasses.replace(cfg.experiment, seeds=seeds, train_episodes=cell.episodes,
+                              eval_poses=spec.eval_poses, controllers=controllers,
+                              trajectory_seeds=seeds, eval_at=(), name=f"ladder {cell.name}")
+    return dataclasses.replace(cfg, experiment=exp, qlearning=q, sweep=())
 
 
-@cpu_tuning.jit(static_argnames=("actions", "n_poses"))
-def _evaluate(root: jax.Array, seed_data: jax.Array, thetas: jax.Array, env: EnvParams,
-              cp: ControllerParams, actions: tuple[float, ...], cfg: feat.FeatureConfig,
-              hold: jax.Array, n_poses: int, which: jax.Array) -> Outcome:
-    """``evaluate`` of the seeds' raw key data ``seed_data`` [S, 2] and ``thetas``; ``which``
-    indexes ``CONTROLLERS``."""
-    acts = jnp.asarray(actions, jnp.float32)
+def behaviour_name(cfg: Any) -> str:
+    """The evaluated controller that is the behaviour policy: eq. (3)'s prior discretized."""
+    return f"{cfg.qlearning.prior}{DISCRETE}"
 
-    def one(seed_key, theta, i):
-        pose_key = jax.random.fold_in(jax.random.fold_in(root, POSES), i)
-        noise = jax.random.fold_in(jax.random.fold_in(seed_key, EVAL_NOISE), i)
-        act = lambda o: jax.lax.switch(which, (  # noqa: E731
-            lambda: acts[batch.greedy(cfg, theta, docking.learner_state(o, env))],
-            lambda: acts[prior_action(o, cp, actions)],
-            lambda: controllers.linear(o, cp)))
-        return _episode(pose_key, noise, env, act, hold)
 
-    def local(seed_data, thetas):
-        keys = jax.random.wrap_key_data(seed_data)
-        return Outcome(*jax.vmap(lambda k, th: jax.vmap(lambda i: one(k, th, i))(
-            jnp.arange(n_poses)))(keys, thetas))
+def run_cell(cfg: Any, cell: Cell, spec: LadderSpec, seeds: int
+             ) -> tuple[Outcome, Outcome, Outcome, np.ndarray]:
+    """One cell trained and evaluated by the engine: the (learned, behaviour, linear) outcomes
+    [S, P] and the learned weights [S, D]."""
+    run_cfg = cell_config(cfg, cell, spec, seeds)
+    res = engine.run(run_cfg, progress=False)
 
-    return sharding.per_device(local)(seed_data, thetas)
+    def out(which: str) -> Outcome:
+        o = res.eval[which]
+        return Outcome(np.asarray(o.success)[0], np.asarray(o.steps)[0])
+
+    return out("qran"), out(behaviour_name(cfg)), out("linear"), np.asarray(res.nets[0][0].theta)
 
 
 def sign_agreement(cfg: feat.FeatureConfig, thetas: jax.Array, probe_s: np.ndarray,
@@ -456,61 +284,33 @@ def _probe_states(cfg: Any, trajectories: int) -> tuple[np.ndarray, np.ndarray, 
 
 def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None,
         prefix: str = "ladder-") -> None:
-    """Every cell of ``spec`` on ``seeds`` seeds of ``cfg`` (the claim config, resolved):
-    ``runs_dir/<prefix><cell>/ladder.json``. The data are collected once per (epsilon, H) at
-    the largest episode count asked for and shared by the cells (their first E episodes)."""
+    """Every cell of ``spec`` on ``seeds`` seeds of ``cfg`` (the claim config, resolved), each
+    an engine run (``run_cell``): ``runs_dir/<prefix><cell>/ladder.json``. Eq. (3)'s behaviour
+    does not read Q, so cells of one (epsilon, H) see the same transitions (the seeds' training
+    streams), their first E episodes."""
     stream = stream or sys.stderr
-    root = jax.random.key(cfg.experiment.root_seed)
-    seed_keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.arange(seeds))
-    acts = tuple(float(a) for a in cfg.qlearning.actions)
-
-    # The references take the first cell's feature map (unused by them): one program for all
-    # three controllers of that map.
-    first = spec.cells[0].feature_config() if spec.cells else NO_FEATURES
-
-    def outcome(which, fcfg=first, thetas=None, hold=1):
-        thetas = jnp.zeros((seeds, feat.n_features(fcfg))) if thetas is None else thetas
-        return evaluate(root, seed_keys, cfg.env, cfg.controller, acts, fcfg, thetas, hold,
-                        spec.eval_poses, which)
-
     probe = _probe_states(cfg, spec.probe_trajectories)
-    linear, base = outcome("linear"), outcome("behaviour")
-    for (eps, hold), cells in _by_data(spec.cells).items():
-        t0 = time.perf_counter()
-        most = max(c.episodes for c in cells)
-        data = collect_seeds(seed_keys, cfg.env, cfg.controller, acts,
-                             jnp.float32(cfg.qlearning.gamma), jnp.float32(eps), hold, most)
-        per_episode = data[0].mask.shape[0] // most
-        print(f"[ladder] data: epsilon {eps:g}, H = {hold}, {seeds} seeds x {most} episodes "
-              f"({time.perf_counter() - t0:.0f} s)", file=stream, flush=True)
-        for cell in cells:
-            t1 = time.perf_counter()
-            fcfg = cell.feature_config()
-            thetas = fit_seeds(knobs_of(cell, spec), jnp.float32(cell.epsilon),
-                               compact(data, cell.episodes * per_episode))
-            angles = (line_angle_deg(np.asarray(thetas), cfg.controller, cfg.env)
-                      if cell.features == "poly" and cell.degree == 1 else None)
-            doc = {**cell_result(cell, outcome("learned", fcfg, thetas, cell.hold), base,
-                                 linear, sign_agreement(fcfg, thetas, *probe), angles),
-                   "description": describe(dataclasses.asdict(cell)),
-                   "departures": departures(dataclasses.asdict(cell)),
-                   "seeds": seeds, "eval_poses": spec.eval_poses, "profile": cfg.env_profile,
-                   "sensing": cfg.env.sensing, "start_distance_m": cfg.env.start_distance_m,
-                   "wall_s": round(time.perf_counter() - t1, 2)}
-            write_json(runs_dir / f"{prefix}{cell.name}" / "ladder.json", doc, default=float)
-            r = doc["learned"]["rate"]
-            print(f"[ladder {cell.name}] greedy {r['rate']:.3f} [{r['ci'][0]:.3f}, "
-                  f"{r['ci'][1]:.3f}] (behaviour {doc['behaviour']['rate']['rate']:.3f}, "
-                  f"linear {doc['linear']['rate']['rate']:.3f}; {doc['wall_s']:.0f} s)",
-                  file=stream, flush=True)
-
-
-def _by_data(cells: Sequence[Cell]) -> dict[tuple[float, int], list[Cell]]:
-    """The cells grouped by the data they share: (epsilon, H)."""
-    groups: dict[tuple[float, int], list[Cell]] = {}
-    for c in cells:
-        groups.setdefault((float(c.epsilon), c.hold), []).append(c)
-    return groups
+    for cell in spec.cells:
+        t1 = time.perf_counter()
+        learned, base, linear, thetas = run_cell(cfg, cell, spec, seeds)
+        fcfg = cell.feature_config()
+        angles = (line_angle_deg(thetas, cfg.controller, cfg.env)
+                  if cell.features == "poly" and cell.degree == 1 else None)
+        doc = {**cell_result(cell, learned, base, linear, sign_agreement(fcfg, thetas, *probe),
+                             angles),
+               "description": describe(dataclasses.asdict(cell)),
+               "departures": departures(dataclasses.asdict(cell)),
+               "engine_sets": cell_sets(cell, spec), "behaviour_controller": behaviour_name(cfg),
+               "seeds": seeds, "eval_poses": spec.eval_poses, "profile": cfg.env_profile,
+               "sensing": cfg.env.sensing, "dynamics": cfg.env.dynamics,
+               "start_distance_m": cfg.env.start_distance_m,
+               "wall_s": round(time.perf_counter() - t1, 2)}
+        write_json(runs_dir / f"{prefix}{cell.name}" / "ladder.json", doc, default=float)
+        r = doc["learned"]["rate"]
+        print(f"[ladder {cell.name}] greedy {r['rate']:.3f} [{r['ci'][0]:.3f}, "
+              f"{r['ci'][1]:.3f}] (behaviour {doc['behaviour']['rate']['rate']:.3f}, "
+              f"linear {doc['linear']['rate']['rate']:.3f}; {doc['wall_s']:.0f} s)",
+              file=stream, flush=True)
 
 
 def load(runs_dir: Path, order: Sequence[str] = (), prefix: str = "ladder-"
