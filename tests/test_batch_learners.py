@@ -269,3 +269,13 @@ def test_qran_run_trains_every_learner_of_the_registry(tmp_path, capsys):
         with np.load(tmp_path / name / "metrics.npz") as z:
             assert "curve_qran_success" in z.files, name
     assert set(batch_learners.LEARNERS) <= set(qlearning.LEARNERS)
+
+
+def test_a_behaviour_that_falls_back_on_the_prior_beyond_any_gap_is_the_priors(tmp_path):
+    plain = engine.run(_tiny(tmp_path), progress=False)
+    kept = engine.run(_tiny(tmp_path, "qlearning.refit_every=1", "qlearning.behaviour_after=1",
+                            "qlearning.behaviour_fallback=true",
+                            "qlearning.fallback_margin=1e6"), progress=False)
+    np.testing.assert_array_equal(np.asarray(plain.train.steps), np.asarray(kept.train.steps))
+    with pytest.raises(ValueError, match="behaviour_after >= 1"):
+        dataclasses.replace(BASE, behaviour_fallback=True)

@@ -116,6 +116,7 @@ def test_a_cell_is_the_claims_config_with_its_learner():
                                                          base.qlearning.prior)
     assert cfg.experiment.controllers == ("linear", "linear_discrete", "qran")
     assert cfg.experiment.seeds == cfg.experiment.trajectory_seeds == 4
+    assert ladder.cell_config(base, cell, spec, 64).experiment.trajectory_seeds == 16
     assert cfg.env == base.env  # the claim's task as it is
     loaded = C.load(reproduce_plan.CONFIG_DIR / f"{spec.config}.toml",
                     [f"{k}={v!r}" for k, v in ladder.cell_sets(cell, spec).items()])

@@ -131,6 +131,11 @@ def test_imports_stack_one_way():
     assert "qran_jax.learn.qlearning" not in graph["qran_jax.learn.approximators"]
     assert {"qran_jax.learn.learner", "qran_jax.learn.approximators"} <= graph[
         "qran_jax.learn.qlearning"]
+    # the batch learners: over the linear learners' features, below the Q-learning step
+    assert "qran_jax.learn.qlearning" not in graph["qran_jax.learn.batch_learners"]
+    assert {"qran_jax.learn.learner", "qran_jax.learn.batch"} <= graph[
+        "qran_jax.learn.batch_learners"]
+    assert "qran_jax.learn.batch_learners" in graph["qran_jax.learn.qlearning"]
     for module in ("qran_jax.study.verdicts", "qran_jax.study.fmt", "qran_jax.study.measures",
                    "qran_jax.study.provenance", "qran_jax.study.calibration"):
         assert {d for d in graph[module] if d.startswith("qran_jax.study")} <= {

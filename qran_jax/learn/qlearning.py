@@ -142,6 +142,10 @@ class QConfig:
         training episodes the behaviour of eq. (3) takes the learner's greedy action instead of
         the prior's (still random at rate epsilon): epsilon-greedy on the learned Q. 0 never
         switches (the paper; static).
+      behaviour_fallback: with ``behaviour_after``, the learner's action only where its Q
+        exceeds the prior action's by more than ``fallback_margin``, else the prior's (the
+        evaluated "qran_fallback" as the behaviour: it keeps the prior where the learned gap is
+        small; static).
       fallback_margin: the margin of the evaluated controller "qran_fallback" (a conservative
         greedy that falls back on the prior: the prior's action unless another action's Q
         exceeds the prior action's by more than this), in units of Q.
@@ -179,6 +183,7 @@ class QConfig:
     double: bool = False
     decision_period: int = 1
     behaviour_after: int = 0
+    behaviour_fallback: bool = False
     fallback_margin: float = 0.01
 
     def __post_init__(self) -> None:
@@ -223,6 +228,9 @@ class QConfig:
         check_range(own, "fallback_margin", self.fallback_margin, 0.0, 1e6)
         check_int(own, "decision_period", self.decision_period, 1, 1000)
         check_int(own, "behaviour_after", self.behaviour_after, 0)
+        if self.behaviour_fallback and not self.behaviour_after:
+            raise ValueError("behaviour_fallback = True: it falls back on the prior after "
+                             "behaviour_after episodes; allowed with it: behaviour_after >= 1")
 
     def _check_transition_learner(self) -> None:
         """A learner of whole transitions (``Learner.observe``) forms its own bootstrap: the
@@ -268,7 +276,7 @@ jax.tree_util.register_dataclass(
                  "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "features",
                  "lspi_iterations", "replay_capacity", "refit_every", "advantage",
                  "clip_targets",
-                 "double", "decision_period", "behaviour_after"],
+                 "double", "decision_period", "behaviour_after", "behaviour_fallback"],
 )
 
 

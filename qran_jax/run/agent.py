@@ -187,13 +187,23 @@ def _prior_action(cond: Condition, prior_net, obs, q: jax.Array) -> jax.Array:
     return task_of(cond).nearest(v, jnp.asarray(cond.q.actions))
 
 
+def fallback_choice(q: jax.Array, prior: jax.Array, margin: jax.Array) -> jax.Array:
+    """The greedy action on Q unless its Q exceeds the prior action's by no more than
+    ``margin``: then the prior's (a conservative improvement on the prior)."""
+    best = qlearning.greedy_action(q)
+    return jnp.where(q[best] - q[prior] > margin, best, prior)
+
+
 def _behaviour_choice(cond: Condition, agent: Agent, q: jax.Array) -> jax.Array:
     """Eq. (3)'s non-random action: the prior's, or after ``behaviour_after`` episodes (beyond
-    the paper: learning from its own episodes) the learner's greedy one."""
+    the paper: learning from its own episodes) the learner's greedy one (with
+    ``behaviour_fallback``, ``fallback_choice`` at ``fallback_margin``)."""
     prior = _prior_action(cond, agent.prior_net, agent.obs, q)
     if cond.q.behaviour_after == 0:  # never: the paper (static, so nothing more is computed)
         return prior
-    return jnp.where(agent.episode >= cond.q.behaviour_after, qlearning.greedy_action(q), prior)
+    own = (fallback_choice(q, prior, cond.q.fallback_margin) if cond.q.behaviour_fallback
+           else qlearning.greedy_action(q))
+    return jnp.where(agent.episode >= cond.q.behaviour_after, own, prior)
 
 
 def _log_episode(agent: Agent, done, success, stats: qlearning.NetStats,
@@ -402,8 +412,7 @@ def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) 
         q = qlearning.q_values(c.ran, net, c.q, learner_state(c, obs))
         best = qlearning.greedy_action(q)
         if which == FALLBACK:
-            p = _prior_action(c, prior_net, obs, q)
-            best = jnp.where(q[best] - q[p] > c.q.fallback_margin, best, p)
+            best = fallback_choice(q, _prior_action(c, prior_net, obs, q), c.q.fallback_margin)
         return task_of(c).action(c.q.actions, best)
     if which.endswith(DISCRETE):
         v = prior_action_value(c, prior_net, obs, which.removesuffix(DISCRETE))

@@ -165,6 +165,11 @@ LEARNER_OF = {"online": "lms", "rls": "rls", "lstdq": "lstdq", "lspi": "lspi", "
               "bc": "bc"}
 
 
+# Seeds whose learned weights the sign agreement and the line's angle read: the engine keeps
+# the nets of its trajectory seeds, and trajectories of 1024 seeds would not fit in memory.
+NET_SEEDS = 16
+
+
 class Outcome(NamedTuple):
     goal: np.ndarray  # [S, P] bool
     steps: np.ndarray  # [S, P] int32
@@ -183,16 +188,17 @@ def cell_sets(cell: Cell, spec: LadderSpec) -> dict[str, Any]:
 
 def cell_config(cfg: Any, cell: Cell, spec: LadderSpec, seeds: int) -> Any:
     """The engine config of one cell: ``cell_sets`` on the claim's ``cfg``, ``seeds`` seeds
-    (every seed's net kept, for the sign agreement and the line's angle), evaluated from
-    ``spec.eval_poses`` shared poses beside the linear controller and the behaviour policy
-    (the claim's prior discretized)."""
+    (the nets of the first ``NET_SEEDS`` kept, for the sign agreement and the line's angle),
+    evaluated from ``spec.eval_poses`` shared poses beside the linear controller and the
+    behaviour policy (the claim's prior discretized)."""
     sets = cell_sets(cell, spec)
     q = dataclasses.replace(cfg.qlearning, **{k.split(".", 1)[1]: v for k, v in sets.items()
                                               if k.startswith("qlearning.")})
     controllers = ("linear", behaviour_name(cfg), "qran")
     exp = dataclasses.replace(cfg.experiment, seeds=seeds, train_episodes=cell.episodes,
                               eval_poses=spec.eval_poses, controllers=controllers,
-                              trajectory_seeds=seeds, eval_at=(), name=f"ladder {cell.name}")
+                              trajectory_seeds=min(seeds, NET_SEEDS), eval_at=(),
+                              name=f"ladder {cell.name}")
     return dataclasses.replace(cfg, experiment=exp, qlearning=q, sweep=())
 
 
@@ -204,7 +210,7 @@ def behaviour_name(cfg: Any) -> str:
 def run_cell(cfg: Any, cell: Cell, spec: LadderSpec, seeds: int
              ) -> tuple[Outcome, Outcome, Outcome, np.ndarray]:
     """One cell trained and evaluated by the engine: the (learned, behaviour, linear) outcomes
-    [S, P] and the learned weights [S, D]."""
+    [S, P] and the learned weights [min(S, NET_SEEDS), D]."""
     run_cfg = cell_config(cfg, cell, spec, seeds)
     res = engine.run(run_cfg, progress=False)
 
