@@ -19,18 +19,30 @@ and the time scale can be varied one at a time. Transitions are option transitio
   Barto, 1996: LSTD's solution updated per transition by Sherman-Morrison), with the greedy
   next action of the current solution.
 
-All are pure functions over arrays (one seed's data; vmap over seeds).
+All are pure functions over arrays (one seed's data; vmap over seeds). ``cfg`` is any feature
+map with ``q_features(s, a) -> [D]``, ``all_q_features(s) -> [A, D]`` and ``size`` (D): a
+``features.FeatureConfig``, or a learner's own map whose basis is data (``klspi``'s
+dictionary).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 
-from qran_jax.learn import features as feat
+
+class FeatureMap(Protocol):
+    """What the estimators read of a feature map (``features.FeatureConfig`` is one)."""
+
+    def q_features(self, s: jax.Array, a: jax.Array) -> jax.Array: ...
+
+    def all_q_features(self, s: jax.Array) -> jax.Array: ...
+
+    @property
+    def size(self) -> int: ...
 
 
 class Transitions(NamedTuple):
@@ -60,27 +72,27 @@ class Transitions(NamedTuple):
 CHUNK = 2048  # rows whose features are built at once while the normal equations accumulate
 
 
-def phi(cfg: feat.FeatureConfig, data: Transitions) -> jax.Array:
+def phi(cfg: FeatureMap, data: Transitions) -> jax.Array:
     """[T, D] phi(s, a) of every transition."""
-    return jax.vmap(lambda s, a: feat.q_features(cfg, s, a))(data.s, data.a)
+    return jax.vmap(lambda s, a: cfg.q_features(s, a))(data.s, data.a)
 
 
-def expected_next(cfg: feat.FeatureConfig, data: Transitions, epsilon: float) -> jax.Array:
+def expected_next(cfg: FeatureMap, data: Transitions, epsilon: float) -> jax.Array:
     """[T, D] E[phi(s', a')] under eq. (3)'s behaviour: the prior's action with probability
     1 - epsilon, a uniformly random one with probability epsilon."""
-    every = jax.vmap(lambda s: feat.all_q_features(cfg, s))(data.s_next)  # [T, A, D]
+    every = jax.vmap(lambda s: cfg.all_q_features(s))(data.s_next)  # [T, A, D]
     prior = jnp.take_along_axis(every, data.prior_next[:, None, None], 1)[:, 0]
     return (1.0 - epsilon) * prior + epsilon * every.mean(1)
 
 
-def greedy_next(cfg: feat.FeatureConfig, data: Transitions, theta: jax.Array) -> jax.Array:
+def greedy_next(cfg: FeatureMap, data: Transitions, theta: jax.Array) -> jax.Array:
     """[T, D] phi(s', argmax_a theta . phi(s', a)) (ties to the lowest index, eq. 4)."""
-    every = jax.vmap(lambda s: feat.all_q_features(cfg, s))(data.s_next)
+    every = jax.vmap(lambda s: cfg.all_q_features(s))(data.s_next)
     best = jnp.argmax(every @ theta, axis=-1)
     return jnp.take_along_axis(every, best[:, None, None], 1)[:, 0]
 
 
-NextFeatures = Callable[[feat.FeatureConfig, Transitions], jax.Array]
+NextFeatures = Callable[[FeatureMap, Transitions], jax.Array]
 
 
 def accumulate(data: Transitions, part: Callable[[Transitions], tuple[jax.Array, jax.Array]],
@@ -110,7 +122,7 @@ def _solve(a: jax.Array, b: jax.Array, ridge: float) -> jax.Array:
     return jnp.linalg.solve(a + ridge * jnp.eye(a.shape[0], dtype=a.dtype), b)
 
 
-def lstdq(cfg: feat.FeatureConfig, data: Transitions, ridge: float,
+def lstdq(cfg: FeatureMap, data: Transitions, ridge: float,
           next_features: NextFeatures) -> jax.Array:
     """theta of the TD fixed point: (Phi^T (Phi - discount Phi') + ridge I) theta = Phi^T R.
 
@@ -129,13 +141,13 @@ def lstdq(cfg: feat.FeatureConfig, data: Transitions, ridge: float,
     return _solve(*accumulate(data, part), ridge)
 
 
-def behaviour_lstdq(cfg: feat.FeatureConfig, data: Transitions, ridge: float,
+def behaviour_lstdq(cfg: FeatureMap, data: Transitions, ridge: float,
                     epsilon: float) -> jax.Array:
     """LSTDQ of eq. (3)'s behaviour policy (the prior, random actions at rate epsilon)."""
     return lstdq(cfg, data, ridge, lambda c, rows: expected_next(c, rows, epsilon))
 
 
-def lspi(cfg: feat.FeatureConfig, data: Transitions, ridge: float, iterations: int,
+def lspi(cfg: FeatureMap, data: Transitions, ridge: float, iterations: int,
          epsilon: float) -> jax.Array:
     """LSPI: LSTDQ of the behaviour's Q first, then ``iterations`` LSTDQ solves each of the
     previous solution's greedy policy."""
@@ -144,7 +156,7 @@ def lspi(cfg: feat.FeatureConfig, data: Transitions, ridge: float, iterations: i
         cfg, data, ridge, lambda c, rows: greedy_next(c, rows, th)), theta)
 
 
-def mc_regression(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array:
+def mc_regression(cfg: FeatureMap, data: Transitions, ridge: float) -> jax.Array:
     """theta of ridge regression of the returns: (Phi^T Phi + ridge I) theta = Phi^T G."""
     def part(rows: Transitions):
         x = phi(cfg, rows)
@@ -154,12 +166,12 @@ def mc_regression(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> j
     return _solve(*accumulate(data, part), ridge)
 
 
-def behaviour_cloning(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array:
+def behaviour_cloning(cfg: FeatureMap, data: Transitions, ridge: float) -> jax.Array:
     """theta such that theta . phi(s, a) scores action a at s: least squares of the one-hot
     action taken on phi(s, a) of every action (per-action features: one linear score per
     action, fitted by ridge regression); its argmax is the cloned policy."""
     def part(rows: Transitions):
-        every = jax.vmap(lambda s: feat.all_q_features(cfg, s))(rows.s)  # [T, A, D]
+        every = jax.vmap(lambda s: cfg.all_q_features(s))(rows.s)  # [T, A, D]
         target = jax.nn.one_hot(rows.a, cfg.n_actions, dtype=every.dtype)
         w = jnp.where(rows.mask[:, None, None], every, 0.0)
         return jnp.einsum("tad,tae->de", w, every), jnp.einsum("tad,ta->d", w, target)
@@ -167,24 +179,24 @@ def behaviour_cloning(cfg: feat.FeatureConfig, data: Transitions, ridge: float) 
     return _solve(*accumulate(data, part), ridge)
 
 
-def lms_step(cfg: feat.FeatureConfig, theta: jax.Array, s: jax.Array, a: jax.Array,
+def lms_step(cfg: FeatureMap, theta: jax.Array, s: jax.Array, a: jax.Array,
              r: jax.Array, disc: jax.Array, s_next: jax.Array, lr: float | jax.Array,
              live: jax.Array | bool = True) -> tuple[jax.Array, jax.Array]:
     """One normalized LMS step of Watkins Q-learning: theta += lr delta phi / |phi|^2,
     delta = R + discount max_a' Q(s', a') - Q(s, a) (``live`` False: none). Returns the new
     theta and delta."""
-    x = feat.q_features(cfg, s, a)
-    delta = r + disc * jnp.max(feat.all_q_features(cfg, s_next) @ theta) - x @ theta
+    x = cfg.q_features(s, a)
+    delta = r + disc * jnp.max(cfg.all_q_features(s_next) @ theta) - x @ theta
     return theta + jnp.where(live, lr * delta / jnp.maximum(x @ x, 1e-12), 0.0) * x, delta
 
 
-def online_q(cfg: feat.FeatureConfig, data: Transitions, lr: float) -> jax.Array:
+def online_q(cfg: FeatureMap, data: Transitions, lr: float) -> jax.Array:
     """Watkins Q-learning over the transitions in order, one normalized LMS step each
     (``lms_step``)."""
     def step(theta, row):
         return lms_step(cfg, theta, *row[:5], lr, row[5])[0], None
 
-    theta0 = jnp.zeros(feat.n_features(cfg), jnp.float32)
+    theta0 = jnp.zeros(cfg.size, jnp.float32)
     rows = (data.s, data.a, data.reward, data.discount, data.s_next, data.mask)
     return jax.lax.scan(step, theta0, rows)[0]
 
@@ -201,13 +213,13 @@ def rls_init(d: int, ridge: float | jax.Array) -> RLS:
     return RLS(jnp.eye(d, dtype=jnp.float32) / ridge, jnp.zeros(d, jnp.float32))
 
 
-def rls_update(cfg: feat.FeatureConfig, c: RLS, s: jax.Array, a: jax.Array, r: jax.Array,
+def rls_update(cfg: FeatureMap, c: RLS, s: jax.Array, a: jax.Array, r: jax.Array,
                disc: jax.Array, s_next: jax.Array, live: jax.Array | bool = True) -> RLS:
     """One transition of recursive LSTDQ of the greedy policy: Sherman-Morrison's update of
     (A + ridge I)^-1 by the rank-one term phi (phi - discount phi'_greedy)^T, phi'_greedy the
     next greedy features under the current solution theta = inv b (``live`` False: none)."""
-    x = feat.q_features(cfg, s, a)
-    every = feat.all_q_features(cfg, s_next)
+    x = cfg.q_features(s, a)
+    every = cfg.all_q_features(s_next)
     return rls_step(c, x, every[jnp.argmax(every @ (c.inv @ c.b))], r, disc, live)
 
 
@@ -223,19 +235,19 @@ def rls_step(c: RLS, x: jax.Array, x_next: jax.Array, r: jax.Array, disc: jax.Ar
     return RLS(jnp.where(keep, inv, c.inv), jnp.where(live, c.b + r * x, c.b))
 
 
-def rls_q(cfg: feat.FeatureConfig, data: Transitions, ridge: float) -> jax.Array:
+def rls_q(cfg: FeatureMap, data: Transitions, ridge: float) -> jax.Array:
     """Recursive LSTDQ of the greedy policy over the transitions in order (``rls_update``)."""
     def step(c: RLS, row):
         return rls_update(cfg, c, *row), None
 
     rows = (data.s, data.a, data.reward, data.discount, data.s_next, data.mask)
-    c = jax.lax.scan(step, rls_init(feat.n_features(cfg), ridge), rows)[0]
+    c = jax.lax.scan(step, rls_init(cfg.size, ridge), rows)[0]
     return c.inv @ c.b
 
 
-def greedy(cfg: feat.FeatureConfig, theta: jax.Array, s: jax.Array) -> jax.Array:
+def greedy(cfg: FeatureMap, theta: jax.Array, s: jax.Array) -> jax.Array:
     """argmax_a theta . phi(s, a) at one state s [m] (eq. 4)."""
-    return jnp.argmax(feat.all_q_features(cfg, s) @ theta)
+    return jnp.argmax(cfg.all_q_features(s) @ theta)
 
 
 class Replay(NamedTuple):

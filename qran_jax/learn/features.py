@@ -62,6 +62,20 @@ class FeatureConfig:
         check_int(own, "tile_tilings", self.tile_tilings, 1, 64)
         check_int(own, "tile_per_dim", self.tile_per_dim, 1, 64)
 
+    # The feature-map interface of ``batch``'s estimators (any object with these three).
+    def q_features(self, s: jax.Array, a: jax.Array) -> jax.Array:
+        """[D] phi(s, a) (``q_features``)."""
+        return q_features(self, s, a)
+
+    def all_q_features(self, s: jax.Array) -> jax.Array:
+        """[A, D] phi(s, a) of every action (``all_q_features``)."""
+        return all_q_features(self, s)
+
+    @property
+    def size(self) -> int:
+        """D (``n_features``)."""
+        return n_features(self)
+
 
 jax.tree_util.register_dataclass(FeatureConfig, data_fields=[],
                                  meta_fields=[f.name for f in dataclasses.fields(FeatureConfig)])

@@ -28,6 +28,7 @@ from qran_jax.base.validate import check_choice, check_int, check_range
 from qran_jax.learn import (
     approximators,
     batch_learners,
+    klspi,
     learner,
     mlp_q,
     poly_q,
@@ -45,7 +46,7 @@ TIMEOUTS = ("bootstrap", "terminal")
 Q_FORMS = ("joint", "per_action")
 # the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
 STATES = ("alpha_beta", "alpha_beta_p", "observation")
-APPROXIMATORS = ("ran", *approximators.LEARNERS, *batch_learners.LEARNERS, "ran_rls")
+APPROXIMATORS = ("ran", *approximators.LEARNERS, *batch_learners.LEARNERS, "ran_rls", "klspi")
 # (the learners of ``LEARNERS``)
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
@@ -98,7 +99,11 @@ class QConfig:
         online estimator) or a batch learner of ``batch_learners`` over ``features`` ("lstdq",
         "lspi", "mc", "bc": the ladder's estimators, solved over the agent's own transitions
         at the refit points, ``refit_every``, and before every evaluation; ridge
-        ``rls_ridge``); the same restrictions as "rls".
+        ``rls_ridge``); the same restrictions as "rls"; or "klspi" (beyond the paper, issue
+        43: ``klspi``, a linear part on [1, alpha, beta] plus Gaussian kernels of width
+        ``kernel_width`` on a dictionary of up to ``ran.capacity`` states grown by ALD at
+        ``ald_threshold``, the kernel weights penalized by ``kernel_ridge``, solved by LSPI
+        as "lspi"; the same restrictions).
       mlp_hidden: hidden layer sizes of the MLP (static).
       mlp_lr: the MLP optimizer's step size.
       mlp_optimizer: "adam" or "sgd" (optax).
@@ -116,6 +121,10 @@ class QConfig:
         (ridge I)^-1; "lstdq", "lspi", "mc", "bc": added to the normal equations' diagonal;
         > 0).
       lms_lr: the "lms" learner's normalized LMS step (1 moves Q(s, a) onto the target).
+      kernel_width: "klspi"'s Gaussian kernel width sigma, in normalized state units (> 0).
+      ald_threshold: "klspi"'s ALD threshold nu: a state enters the dictionary when its
+        kernel's squared distance from the dictionary's span exceeds it (0 to 1).
+      kernel_ridge: "klspi"'s ridge on the kernel weights (> 0).
       lspi_iterations: "lspi"'s LSTDQ solves of its own greedy policy after the behaviour's
         (static).
       replay_capacity: rows of a batch learner's transition buffer (static); 0: every
@@ -175,6 +184,9 @@ class QConfig:
     features: str = "poly"
     rls_ridge: float = 1e-3
     lms_lr: float = 0.1
+    kernel_width: float = 0.1
+    ald_threshold: float = 0.5
+    kernel_ridge: float = 1.0
     lspi_iterations: int = 5
     replay_capacity: int = 0
     refit_every: int = 0
@@ -219,6 +231,9 @@ class QConfig:
         check_choice(own, "features", self.features, feat.KINDS)
         check_range(own, "rls_ridge", self.rls_ridge, 0.0, 1e6, lo_open=True)
         check_range(own, "lms_lr", self.lms_lr, 0.0, 2.0, lo_open=True)
+        check_range(own, "kernel_width", self.kernel_width, 0.0, 100.0, lo_open=True)
+        check_range(own, "ald_threshold", self.ald_threshold, 0.0, 1.0)
+        check_range(own, "kernel_ridge", self.kernel_ridge, 0.0, 1e6, lo_open=True)
         check_int(own, "lspi_iterations", self.lspi_iterations, 0, 100)
         check_int(own, "replay_capacity", self.replay_capacity, 0, 2**26)
         check_int(own, "refit_every", self.refit_every, 0)
@@ -261,7 +276,7 @@ class QConfig:
             raise ValueError(f"behaviour_after = {self.behaviour_after} with approximator = "
                              f"{name}: its Q changes only at refits; allowed with it: "
                              "refit_every >= 1")
-        if self.approximator in ("lstdq", "lspi") and self.epsilon_decay != "constant":
+        if self.approximator in ("lstdq", "lspi", "klspi") and self.epsilon_decay != "constant":
             raise ValueError(f"epsilon_decay = {self.epsilon_decay!r}: approximator = {name} "
                              "evaluates eq. (3)'s behaviour at epsilon0; allowed with it: "
                              "'constant'")
@@ -270,7 +285,8 @@ class QConfig:
 jax.tree_util.register_dataclass(
     QConfig,
     data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr", "poly_lr",
-                 "rls_ridge", "lms_lr", "fallback_margin"],
+                 "rls_ridge", "lms_lr", "kernel_width", "ald_threshold", "kernel_ridge",
+                 "fallback_margin"],
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
                  "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
                  "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "features",
@@ -432,6 +448,7 @@ LEARNERS: dict[str, learner.Learner] = {
     **approximators.LEARNERS,
     **batch_learners.LEARNERS,
     "ran_rls": ran_rls.LEARNER,  # Q-RAN with a global part (issue 43)
+    "klspi": klspi.LEARNER,  # kernel LSPI with a global part (issue 43)
 }
 
 

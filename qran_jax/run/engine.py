@@ -147,8 +147,13 @@ def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int,
 @cpu_tuning.jit(donate_argnames="agents")
 def refit_batch(setups: Setup, agents: Agent) -> Agent:
     """``agent.refit`` for every agent (a batch learner's solve over its own transitions);
-    ``agents`` is donated."""
-    return sharding.per_device(jax.vmap(lambda s, a: refit(with_keys(s), a)))(setups, agents)
+    ``agents`` is donated. The agents of a device are solved one after another
+    (``lax.map``): a batched LU solve hands its batch to the CPU's thread pool, which two CPU
+    devices running at once deadlock on (jaxlib 0.10)."""
+    def local(setups: Setup, agents: Agent) -> Agent:
+        return jax.lax.map(lambda row: refit(with_keys(row[0]), row[1]), (setups, agents))
+
+    return sharding.per_device(local)(setups, agents)
 
 
 @cpu_tuning.jit(static_argnames=("n_poses", "names"))
