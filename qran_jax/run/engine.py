@@ -147,11 +147,15 @@ def chunk_batch(setups: Setup, agents: Agent, n_steps: int, n_episodes: int,
 @cpu_tuning.jit(donate_argnames="agents")
 def refit_batch(setups: Setup, agents: Agent) -> Agent:
     """``agent.refit`` for every agent (a batch learner's solve over its own transitions);
-    ``agents`` is donated. The agents of a device are solved one after another
+    ``agents`` is donated. On a CPU the agents of a device are solved one after another
     (``lax.map``): a batched LU solve hands its batch to the CPU's thread pool, which two CPU
-    devices running at once deadlock on (jaxlib 0.10)."""
+    devices running at once deadlock on (jaxlib 0.10); elsewhere they are solved as a batch."""
+    one = lambda row: refit(with_keys(row[0]), row[1])  # noqa: E731
+
     def local(setups: Setup, agents: Agent) -> Agent:
-        return jax.lax.map(lambda row: refit(with_keys(row[0]), row[1]), (setups, agents))
+        if jax.default_backend() == "cpu":
+            return jax.lax.map(one, (setups, agents))
+        return jax.vmap(lambda s, a: one((s, a)))(setups, agents)
 
     return sharding.per_device(local)(setups, agents)
 
