@@ -98,6 +98,11 @@ class RLSState(NamedTuple):
     rls: batch.RLS
     n_updates: jax.Array
 
+    @property
+    def theta(self) -> jax.Array:
+        """[..., D] the weights of the current solve, inv b (any leading axes)."""
+        return jnp.einsum("...ij,...j->...i", self.rls.inv, self.rls.b)
+
 
 def features_of(config: Any, m: int) -> feat.FeatureConfig:
     """The fixed features (``config.features``) of the linear learners ("rls", "lms" and the
