@@ -28,6 +28,7 @@ from qran_jax.base.validate import check_choice, check_int, check_range
 from qran_jax.learn import (
     approximators,
     batch_learners,
+    bebf,
     klspi,
     learner,
     mlp_q,
@@ -46,7 +47,8 @@ TIMEOUTS = ("bootstrap", "terminal")
 Q_FORMS = ("joint", "per_action")
 # the docking task's forms (Section IV-C; with P_hat) and any other task's whole observation
 STATES = ("alpha_beta", "alpha_beta_p", "observation")
-APPROXIMATORS = ("ran", *approximators.LEARNERS, *batch_learners.LEARNERS, "ran_rls", "klspi")
+APPROXIMATORS = ("ran", *approximators.LEARNERS, *batch_learners.LEARNERS, "ran_rls", "klspi",
+                 "bebf")
 # (the learners of ``LEARNERS``)
 # Q values this share of the return range's width beyond either end count as outside it
 # (LMS may overshoot a target by a little without anything being wrong).
@@ -103,7 +105,10 @@ class QConfig:
         43: ``klspi``, a linear part on [1, alpha, beta] plus Gaussian kernels of width
         ``kernel_width`` on a dictionary of up to ``ran.capacity`` states grown by ALD at
         ``ald_threshold``, the kernel weights penalized by ``kernel_ridge``, solved by LSPI
-        as "lspi"; the same restrictions).
+        as "lspi"; the same restrictions); or "bebf" (beyond the paper, issue 43: ``bebf``,
+        poly-1 grown at each solve by the Gaussian unit of width ``kernel_width`` that best
+        fits the TD residual, kept while a held-out TD error falls, up to ``ran.capacity``
+        units; weights as "klspi"'s).
       mlp_hidden: hidden layer sizes of the MLP (static).
       mlp_lr: the MLP optimizer's step size.
       mlp_optimizer: "adam" or "sgd" (optax).
@@ -276,7 +281,7 @@ class QConfig:
             raise ValueError(f"behaviour_after = {self.behaviour_after} with approximator = "
                              f"{name}: its Q changes only at refits; allowed with it: "
                              "refit_every >= 1")
-        if self.approximator in ("lstdq", "lspi", "klspi") and self.epsilon_decay != "constant":
+        if self.approximator in ("lstdq", "lspi", "klspi", "bebf") and self.epsilon_decay != "constant":
             raise ValueError(f"epsilon_decay = {self.epsilon_decay!r}: approximator = {name} "
                              "evaluates eq. (3)'s behaviour at epsilon0; allowed with it: "
                              "'constant'")
@@ -449,6 +454,7 @@ LEARNERS: dict[str, learner.Learner] = {
     **batch_learners.LEARNERS,
     "ran_rls": ran_rls.LEARNER,  # Q-RAN with a global part (issue 43)
     "klspi": klspi.LEARNER,  # kernel LSPI with a global part (issue 43)
+    "bebf": bebf.LEARNER,  # Bellman-error basis functions from poly-1 (issue 43)
 }
 
 
