@@ -79,8 +79,9 @@ STUDIES: tuple[StudySpec, ...] = (
               "After the prior's 23 episodes the behaviour becomes epsilon-greedy on the "
               "learner's own Q (with or without a fallback on the prior), and training goes on "
               "to 300 episodes, for poly-1 RLS-TD, LSPI and Q-RAN with a global part, beside "
-              "each trained on the prior's behaviour alone; learning curves at 23, 50, 100 and "
-              "200 episodes, on claim 1's run.", False),
+              "each trained on the prior's behaviour alone, and the constructive learners with "
+              "a global part (kernel LSPI, Bellman-error basis functions) on the prior's data; "
+              "learning curves at 23, 50, 100 and 200 episodes, on claim 1's run.", False),
 )
 STUDY_IDS = tuple(s.id for s in STUDIES)
 STUDY_BY_ID = {s.id: s for s in STUDIES}
