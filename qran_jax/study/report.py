@@ -417,9 +417,11 @@ def render_ladder(section: LadderSection) -> list[str]:
         return []
     d0 = res.docs[0]
     out = ["## What a learner needs: the learnability ladder", "",
-           "Every cell fits the same transitions of eq. (3)'s behaviour (per seed, collected "
-           "once per epsilon and decision period H; a cell of E episodes takes the first E) "
-           "with one estimator on one feature set (docs/studies.md, 'The ladder'); its greedy "
+           "Every cell is one engine run of the claim's config with one learner (an estimator "
+           "on one feature set: each run's ladder.json lists its `qran run --set` values) on "
+           "the same transitions of eq. (3)'s behaviour (the seeds' own training streams, per "
+           "epsilon and decision period H; a cell of E episodes sees the first E of a longer "
+           "one's; docs/studies.md, 'The ladder'); its greedy "
            "policy, holding each choice H steps, drives from the shared evaluation poses beside "
            "the behaviour policy (the prior discretized) and the linear controller, with the "
            "same noise keys (paired; intervals over seeds and poses). 'Sign agreement': the "
