@@ -1,8 +1,9 @@
 """qran_jax.run.cpu_devices (the CPU device count `qran` asks for) and the per-device programs.
 
-The headroom and the value probe split their poses or trajectories over the devices (``sharding.per_device``); on two CPU devices (three rows padded to four)
-they must give the one-device numbers to the bit. The engine's training and evaluation are
-checked on four devices in tests/test_engine.py.
+The headroom and the value probe split their poses or trajectories over the devices
+(``sharding.per_device``); on two CPU devices (three rows padded to four) they must give the
+one-device numbers to the bit. The engine's training and evaluation are checked on four devices
+in tests/test_engine.py.
 """
 
 from __future__ import annotations

@@ -264,7 +264,7 @@ RR_RAN = ran.RANConfig(capacity=4, input_dim=2, err_threshold=0.3, d_max=0.5, d_
 def test_transition_learners_are_those_with_observe():
     assert set(qlearning.TRANSITION_LEARNERS) == {
         n for n, lrn in qlearning.LEARNERS.items() if lrn.observe is not None} == {
-        "rls", "lms", "lstdq", "lspi", "mc", "bc", "ran_rls"}
+        "rls", "lms", "lstdq", "lspi", "mc", "bc", "ran_rls", "klspi", "bebf"}
     for name in qlearning.TRANSITION_LEARNERS:  # each refuses what does not apply to it
         with pytest.raises(ValueError, match=f"approximator = '{name}' has one weight vector"):
             qlearning.QConfig(approximator=name)
