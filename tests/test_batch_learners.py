@@ -11,11 +11,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_checkpoint import resumed_after_crash
 
 from qran_jax import cli
 from qran_jax.learn import approximators, batch, batch_learners, qlearning, ran
-from qran_jax.run import checkpoint, engine, results
 from qran_jax.run import config as C
+from qran_jax.run import engine, results
 
 RAN = ran.RANConfig(capacity=8, input_dim=3)
 BASE = qlearning.QConfig(q_form="per_action", rls_ridge=1e-2, epsilon0=0.3)
@@ -217,24 +218,7 @@ def test_behaviour_after_acts_on_the_solve_of_the_refit_point(tmp_path):
 def test_a_batch_learner_resumed_from_a_checkpoint_is_bit_identical(tmp_path):
     cfg = _tiny(tmp_path)
     reference = results.metrics_arrays(engine.run(cfg, progress=False))
-    ck = tmp_path / "run.ckpt"
-    saver = checkpoint.Saver(ck, cfg.to_dict(), every=1)
-    after = saver.after_chunk
-
-    class Crash(Exception):
-        pass
-
-    def crash(index, chunk, agents):
-        after(index, chunk, agents)
-        if chunk == 5:
-            raise Crash
-
-    saver.after_chunk = crash
-    with pytest.raises(Crash):
-        engine.run(cfg, progress=False, saver=saver)
-    assert checkpoint.read_state(ck).chunk == 5
-    resumed = engine.run(cfg, progress=False,
-                         saver=checkpoint.Saver(ck, cfg.to_dict(), every=1, resume=True))
+    resumed = resumed_after_crash(cfg, tmp_path / "run.ckpt", 5)
     got = results.metrics_arrays(resumed)
     for k in reference:
         np.testing.assert_array_equal(reference[k], got[k], err_msg=k)

@@ -107,6 +107,25 @@ class Crash(Exception):
     pass
 
 
+def resumed_after_crash(cfg: C.Config, ck: Path, at_chunk: int) -> engine.Results:
+    """``cfg`` run with a checkpoint every chunk, crashed after chunk ``at_chunk`` was saved,
+    then resumed from the checkpoint: the resumed run's results."""
+    saver = checkpoint.Saver(ck, cfg.to_dict(), every=1)
+    after_chunk = saver.after_chunk
+
+    def crash(index, chunk, agents):
+        after_chunk(index, chunk, agents)
+        if chunk == at_chunk:
+            raise Crash
+
+    saver.after_chunk = crash
+    with pytest.raises(Crash):
+        engine.run(cfg, progress=False, saver=saver)
+    assert checkpoint.read_state(ck).chunk == at_chunk
+    return engine.run(cfg, progress=False,
+                      saver=checkpoint.Saver(ck, cfg.to_dict(), every=1, resume=True))
+
+
 def test_resumed_run_is_bit_identical_and_skips_finished_work(tmp_path, monkeypatch):
     cfg = C.load(tiny(tmp_path, TWO_GROUPS))
     calls = []
@@ -147,21 +166,7 @@ def test_resume_in_growing_slots_is_bit_identical(tmp_path):
     cfg = C.load(tiny(tmp_path, text))
     reference = arrays_of(engine.run(cfg, progress=False))
     assert reference["train_neurons"].max() > 4  # the nets outgrew the first buffers
-    ck = tmp_path / "run.ckpt"
-    saver = checkpoint.Saver(ck, cfg.to_dict(), every=1)
-    after_chunk = saver.after_chunk
-
-    def crash_at_chunk_9(index, chunk, agents):
-        after_chunk(index, chunk, agents)
-        if chunk == 9:
-            raise Crash
-
-    saver.after_chunk = crash_at_chunk_9
-    with pytest.raises(Crash):
-        engine.run(cfg, progress=False, saver=saver)
-    resumed = engine.run(cfg, progress=False,
-                         saver=checkpoint.Saver(ck, cfg.to_dict(), every=1, resume=True))
-    assert_same(arrays_of(resumed), reference)
+    assert_same(arrays_of(resumed_after_crash(cfg, tmp_path / "run.ckpt", 9)), reference)
 
 
 # ---------------------------------------------------------------------------------------------

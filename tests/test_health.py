@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qran_jax.learn import qlearning, ran
+from qran_jax.learn import learner_health, qlearning, ran
 from qran_jax.run import config as C
 from qran_jax.run import engine, policy_probe, results
 from qran_jax.tasks import docking
@@ -34,7 +34,7 @@ def net_with(centres, weights, bias=0.0, width=0.3) -> ran.RANState:
 
 
 def train_log(failures=0, insertions=0, q_outside=0, max_abs_q=0.0, steps=100):
-    return qlearning.HealthLog(jnp.int32(steps), jnp.int32(failures), jnp.int32(insertions),
+    return learner_health.HealthLog(jnp.int32(steps), jnp.int32(failures), jnp.int32(insertions),
                                jnp.int32(q_outside), jnp.float32(max_abs_q))
 
 
@@ -45,14 +45,14 @@ def returns(rewards, gamma):
 def test_return_bounds_terminal_timeout_is_the_convex_hull():
     """Every episode's return lies in [min(c, r_g, r_f), max(...)]; the ends are reached."""
     q = qlearning.QConfig(timeout="terminal")
-    lo, hi = (float(v) for v in qlearning.return_bounds(q, docking.reward_levels(ENV)))
+    lo, hi = (float(v) for v in learner_health.return_bounds(q, docking.reward_levels(ENV)))
     assert lo == pytest.approx(-0.2) and hi == pytest.approx(1.0)
     for length, end in itertools.product((1, 2, 10, 100, 1000), (1.0, -0.2)):
         g = returns([-0.001] * (length - 1) + [end], 0.99)
         assert lo - 1e-6 <= g <= hi + 1e-6
     # with a step cost larger than the failure reward's share, c = r_s / (1 - gamma) is the low end
     env = docking.EnvParams(reward_step=-0.01)
-    lo2, _ = qlearning.return_bounds(q, docking.reward_levels(env))
+    lo2, _ = learner_health.return_bounds(q, docking.reward_levels(env))
     assert float(lo2) == pytest.approx(-1.0)
     assert returns([-0.01] * 3000, 0.99) == pytest.approx(-1.0, abs=1e-6)
 
@@ -62,7 +62,7 @@ def test_return_bounds_bootstrap_covers_repeated_timeouts():
     gamma, t_max = 0.9, 3
     env = docking.EnvParams(t_max=t_max)
     q = qlearning.QConfig(gamma=gamma, timeout="bootstrap")
-    lo, hi = (float(v) for v in qlearning.return_bounds(q, docking.reward_levels(env)))
+    lo, hi = (float(v) for v in learner_health.return_bounds(q, docking.reward_levels(env)))
     worst, best = np.inf, -np.inf
     for length in range(1, 11):
         for outs in itertools.product((False, True), repeat=length - 1):
@@ -75,10 +75,10 @@ def test_return_bounds_bootstrap_covers_repeated_timeouts():
                 worst, best = min(worst, g), max(best, g)
     assert lo - 1e-6 <= worst and best <= hi + 1e-6 and best == pytest.approx(1.0)
     # with Table I (gamma^t_max ~ 4e-5) a time-out then a failure nearly reaches the bound
-    lo_paper = float(qlearning.return_bounds(Q, docking.reward_levels(ENV))[0])
+    lo_paper = float(learner_health.return_bounds(Q, docking.reward_levels(ENV))[0])
     assert lo_paper <= returns([-0.2, -0.2], 0.99) < lo_paper + 2e-3
     k = qlearning.QConfig(gamma=gamma, reward_scale=4.0)
-    np.testing.assert_allclose(qlearning.return_bounds(k, docking.reward_levels(env)),
+    np.testing.assert_allclose(learner_health.return_bounds(k, docking.reward_levels(env)),
                                [4 * lo, 4 * hi], rtol=1e-6)
 
 
@@ -119,13 +119,13 @@ def test_non_finite_q_and_training_counters_are_flagged():
 
 
 def test_update_health_counts():
-    bounds = qlearning.return_bounds(Q, docking.reward_levels(ENV))
-    h = qlearning.init_health()
-    h = qlearning.update_health(h, jnp.array([0.5, 1.005]), jnp.bool_(True), jnp.bool_(True),
+    bounds = learner_health.return_bounds(Q, docking.reward_levels(ENV))
+    h = learner_health.init_health()
+    h = learner_health.update_health(h, jnp.array([0.5, 1.005]), jnp.bool_(True), jnp.bool_(True),
                                 bounds)  # within the tolerance
-    h = qlearning.update_health(h, jnp.array([0.5, 2.0]), jnp.bool_(True), jnp.bool_(False),
+    h = learner_health.update_health(h, jnp.array([0.5, 2.0]), jnp.bool_(True), jnp.bool_(False),
                                 bounds)
-    h = qlearning.update_health(h, jnp.array([jnp.nan, -0.1]), jnp.bool_(False), jnp.bool_(True),
+    h = learner_health.update_health(h, jnp.array([jnp.nan, -0.1]), jnp.bool_(False), jnp.bool_(True),
                                 bounds)
     assert [int(x) for x in h[:4]] == [3, 2, 1, 1]
     assert float(h.max_abs_q) == 2.0

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax import tasks
-from qran_jax.learn import batch, qlearning, ran
+from qran_jax.learn import batch, learner_health, qlearning, ran
 from qran_jax.run.config import DISCRETE, FALLBACK, Config, SupervisedConfig
 from qran_jax.tasks import protocol
 
@@ -125,7 +125,7 @@ class Agent(NamedTuple):
     """The carried state of one learner during training.
 
     ``net`` is the Q-network (``qlearning.QNet``: a RAN, per-action RANs or an MLP); ``health``
-    counts what the health measures need (``qlearning.HealthLog``; it changes no other number);
+    counts what the health measures need (``learner_health.HealthLog``; it changes no other number);
     ``option`` is the action held under a decision period (``Option``); ``replay`` the
     agent's own transitions for a batch learner (``batch.Replay``; no rows for the others).
     """
@@ -140,7 +140,7 @@ class Agent(NamedTuple):
     ep_steps: jax.Array
     diverged: jax.Array
     log: EpisodeLog
-    health: qlearning.HealthLog
+    health: learner_health.HealthLog
     option: Option
     replay: batch.Replay
 
@@ -151,8 +151,8 @@ def task_of(cond: Condition) -> protocol.Task:
 
 
 def return_bounds(cond: Condition) -> tuple[jax.Array, jax.Array]:
-    """``qlearning.return_bounds`` of the condition's learner on its task."""
-    return qlearning.return_bounds(cond.q, task_of(cond).reward_levels(cond.env))
+    """``learner_health.return_bounds`` of the condition's learner on its task."""
+    return learner_health.return_bounds(cond.q, task_of(cond).reward_levels(cond.env))
 
 
 def learner_state(cond: Condition, obs: jax.Array) -> jax.Array:
@@ -332,7 +332,7 @@ def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None
         net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc, k_learn)
     active = agent.episode < (n_episodes if limit is None else limit)
     replay = _record(c, agent, option, s, a, reward, obs, term, trunc, active)
-    health = qlearning.update_health(agent.health, q, info["failure"], linfo.inserted,
+    health = learner_health.update_health(agent.health, q, info["failure"], linfo.inserted,
                                      return_bounds(c))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
     ep_return = agent.ep_return + reward
@@ -386,7 +386,7 @@ def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
         prior_net=supervised_net(setup, needs_sup),
         steps=jnp.zeros((), jnp.int32), episode=jnp.zeros((), jnp.int32),
         ep_return=jnp.zeros((), jnp.result_type(float)), ep_steps=jnp.zeros((), jnp.int32),
-        diverged=jnp.zeros((), bool), log=log, health=qlearning.init_health(),
+        diverged=jnp.zeros((), bool), log=log, health=learner_health.init_health(),
         option=init_option(c),
         replay=batch.replay_init(qlearning.replay_rows(c.q, n_episodes, c.env.t_max),
                                  state_dim(c)),

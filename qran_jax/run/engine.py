@@ -547,7 +547,7 @@ class Program:
     def _health(self, group: Group, setups: Setup, agents: Agent,
                 n_grid: int) -> dict[str, np.ndarray]:
         """The health measures: ``health_<name>`` [agents] (``HEALTH_NAMES``) and
-        ``return_bounds`` [conditions, 2] (lo, hi of ``qlearning.return_bounds``)."""
+        ``return_bounds`` [conditions, 2] (lo, hi of ``learner_health.return_bounds``)."""
         n_real = len(group.conditions) * self.experiment.seeds
         measures = sharding.gather(health_batch(setups, agents.net, agents.health, n_grid))
         out = {f"health_{name}": np.asarray(measures[name])[:n_real] for name in HEALTH_NAMES}

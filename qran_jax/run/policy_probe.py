@@ -19,7 +19,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from qran_jax.learn import qlearning, ran
+from qran_jax.learn import learner_health, qlearning, ran
 from qran_jax.tasks import docking, protocol
 from qran_jax.tasks.docking import controllers
 from qran_jax.tasks.docking.task import TASK as DOCKING
@@ -128,13 +128,13 @@ def q_health(task: protocol.Task, ran_config: ran.RANConfig, net: qlearning.QNet
 
     Returns:
       (max_abs_q, share_outside), float32 scalars: NaN max if some Q is not finite;
-      ``qlearning.outside_range`` of ``qlearning.return_bounds`` decides "outside".
+      ``learner_health.outside_range`` of ``learner_health.return_bounds`` decides "outside".
     """
-    lo, hi = qlearning.return_bounds(q_config, task.reward_levels(env_params))
+    lo, hi = learner_health.return_bounds(q_config, task.reward_levels(env_params))
 
     def row(obs_row):
         q = q_at(ran_config, net, q_config, env_params, obs_row, task)
-        return jnp.max(jnp.abs(q)), jnp.sum(qlearning.outside_range(q, lo, hi))
+        return jnp.max(jnp.abs(q)), jnp.sum(learner_health.outside_range(q, lo, hi))
 
     rows = task.health_obs(env_params, q_config.state, n_grid)
     max_abs, n_out = jax.lax.map(row, rows)
@@ -143,7 +143,7 @@ def q_health(task: protocol.Task, ran_config: ran.RANConfig, net: qlearning.QNet
 
 
 def health(task: protocol.Task, ran_config: ran.RANConfig, net: qlearning.QNet,
-           q_config: qlearning.QConfig, env_params, train: qlearning.HealthLog,
+           q_config: qlearning.QConfig, env_params, train: learner_health.HealthLog,
            n_grid: int = GRID) -> dict[str, jax.Array]:
     """The health measures of one trained learner and their flags.
 
@@ -162,9 +162,9 @@ def health(task: protocol.Task, ran_config: ran.RANConfig, net: qlearning.QNet,
       max(|lo|, |hi|) plus the tolerance, or not finite), ``flag_no_failure_insertion`` (a
       growing RAN met failures but inserted no neuron at any of them; never for the baselines).
     """
-    lo, hi = qlearning.return_bounds(q_config, task.reward_levels(env_params))
+    lo, hi = learner_health.return_bounds(q_config, task.reward_levels(env_params))
     max_q, share = q_health(task, ran_config, net, q_config, env_params, n_grid)
-    limit = jnp.maximum(jnp.abs(lo), jnp.abs(hi)) + qlearning.RANGE_TOL * (hi - lo)
+    limit = jnp.maximum(jnp.abs(lo), jnp.abs(hi)) + learner_health.RANGE_TOL * (hi - lo)
     grows = q_config.approximator == "ran" and ran_config.growth == "ran"
     return {
         "q_outside_grid": share, "max_abs_q": max_q,

@@ -19,7 +19,7 @@ gymnax 1.x shape:
   reads its own sections of it, such as the controller gains); ``demonstration(key, reset_key,
   cond)``: the (input, target) samples a supervised prior is fitted on, if the task has one;
 - ``reward_levels(params) -> (goal, failure, step, t_max)``: what the returns are made of, for
-  the reachable return range of the health measures (``qlearning.return_bounds``);
+  the reachable return range of the health measures (``learner_health.return_bounds``);
 - ``trajectory_fields`` and ``trajectory_row(info, obs, action)``: one row of an evaluation
   episode's trajectory, as the runs store it;
 - for the config layer: ``params_type`` (the ``[env]`` section's frozen dataclass),

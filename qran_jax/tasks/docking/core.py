@@ -124,7 +124,7 @@ def learner_state(obs: jax.Array, params: EnvParams, state: str = "alpha_beta") 
 
 def reward_levels(params: EnvParams) -> tuple[Any, Any, Any, Any]:
     """(goal, failure and step rewards, time limit in steps): what the returns are made of
-    (Table I), for ``qlearning.return_bounds``."""
+    (Table I), for ``learner_health.return_bounds``."""
     return params.reward_goal, params.reward_failure, params.reward_step, params.t_max
 
 
