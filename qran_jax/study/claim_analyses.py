@@ -286,6 +286,13 @@ def behaviour_rows(run: RunData, c: int, which: str, paper_qran: PaperResult | N
            "does not account for the paper's effect here."))
 
 
+def _prior_words(doc: Mapping[str, Any]) -> str:
+    """The prior a ladder run's behaviour discretized (``ladder.json``'s
+    ``behaviour_controller``; documents from before issue 42 have none: the linear one)."""
+    which = doc.get("behaviour_controller", "linear_discrete").removesuffix("_discrete")
+    return {"linear": "the linear controller", "ran": "the supervised RAN"}.get(which, which)
+
+
 def learner_rows(docs: Sequence[Mapping[str, Any]], paper_qran: PaperResult
                  ) -> tuple[list[Row], list[str]]:
     """The ladder's learners run beside the claim (``ladder.json`` documents of its config,
@@ -307,8 +314,8 @@ def learner_rows(docs: Sequence[Mapping[str, Any]], paper_qran: PaperResult
             f"{fmt_vci(vl['steps']['diff'], vl['steps']['ci'], '+.0f')} steps, "
             f"against the behaviour policy {fmt_vci(vb['rate']['diff'], vb['rate']['ci'], '+.3f')}"
             f" and {fmt_vci(vb['steps']['diff'], vb['steps']['ci'], '+.0f')} "
-            "(paired, its own episodes; the behaviour and "
-            "the data are eq. (3) over the linear prior).")
+            f"(paired, its own episodes; the behaviour and the data are eq. (3) over the "
+            f"claim's prior, {_prior_words(d)}).")
     return rows, notes
 
 
