@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax.learn import batch, bebf, qlearning, ran
+from qran_jax.learn import batch, bebf, klspi, qlearning, ran
 
 RAN = ran.RANConfig(capacity=4, input_dim=2)
 CFG = qlearning.QConfig(approximator="bebf", q_form="per_action", kernel_width=0.15,
@@ -41,11 +41,11 @@ def _residual(fm, data) -> float:
 def test_the_first_unit_lowers_the_td_residual():
     data = chain(3000, seed=0)
     empty = jnp.zeros((RAN.capacity, 2), jnp.float32)
-    none = bebf.feature_map(CFG, empty, jnp.int32(0))
+    none = klspi.feature_map(CFG, empty, jnp.int32(0))
     before = _residual(none, data)
     theta = bebf.solve(CFG, none, data)
     c = bebf.best_centre(CFG, data, bebf.td_errors(CFG, none, data, theta))
-    after = _residual(bebf.feature_map(CFG, empty.at[0].set(c), jnp.int32(1)), data)
+    after = _residual(klspi.feature_map(CFG, empty.at[0].set(c), jnp.int32(1)), data)
     assert after < 0.9 * before, (before, after)
     assert float(c[0]) > 0.6  # where the value bends: near the rewarding end
 

@@ -176,10 +176,9 @@ def _lms_observe(ran_config: Any, config: Any, net: LinearQ, s: jax.Array, actio
                  ) -> tuple[LinearQ, LearnInfo]:
     """One normalized LMS step of Watkins Q-learning (``batch.lms_step``, step ``lms_lr``)."""
     fc = features_of(config, s.shape[-1])
-    theta, delta = batch.lms_step(fc, net.theta, s, action, reward, discount, s_next,
-                                  config.lms_lr)
-    return LinearQ(theta, net.n_updates + 1), no_growth(
-        delta, delta + feat.q_features(fc, s, action) @ net.theta)
+    delta, target, x = batch.greedy_td(fc, net.theta, s, action, reward, discount, s_next)
+    return LinearQ(batch.lms_update(net.theta, x, delta, config.lms_lr),
+                   net.n_updates + 1), no_growth(delta, target)
 
 
 LMS = Learner(init=linear_init, q=linear_q, fit=None, observe=_lms_observe, advance=unchanged,

@@ -179,15 +179,28 @@ def behaviour_cloning(cfg: FeatureMap, data: Transitions, ridge: float) -> jax.A
     return _solve(*accumulate(data, part), ridge)
 
 
+def greedy_td(cfg: FeatureMap, theta: jax.Array, s: jax.Array, a: jax.Array, r: jax.Array,
+              disc: jax.Array, s_next: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Watkins' TD error of one transition under theta: (delta, the target
+    R + discount max_a' Q(s', a'), phi(s, a)), delta = target - Q(s, a)."""
+    x = cfg.q_features(s, a)
+    target = r + disc * jnp.max(cfg.all_q_features(s_next) @ theta)
+    return target - x @ theta, target, x
+
+
+def lms_update(theta: jax.Array, x: jax.Array, delta: jax.Array, lr: float | jax.Array,
+               live: jax.Array | bool = True) -> jax.Array:
+    """theta + lr delta x / |x|^2, the normalized LMS step (``live`` False: theta)."""
+    return theta + jnp.where(live, lr * delta / jnp.maximum(x @ x, 1e-12), 0.0) * x
+
+
 def lms_step(cfg: FeatureMap, theta: jax.Array, s: jax.Array, a: jax.Array,
              r: jax.Array, disc: jax.Array, s_next: jax.Array, lr: float | jax.Array,
              live: jax.Array | bool = True) -> tuple[jax.Array, jax.Array]:
-    """One normalized LMS step of Watkins Q-learning: theta += lr delta phi / |phi|^2,
-    delta = R + discount max_a' Q(s', a') - Q(s, a) (``live`` False: none). Returns the new
-    theta and delta."""
-    x = cfg.q_features(s, a)
-    delta = r + disc * jnp.max(cfg.all_q_features(s_next) @ theta) - x @ theta
-    return theta + jnp.where(live, lr * delta / jnp.maximum(x @ x, 1e-12), 0.0) * x, delta
+    """One normalized LMS step of Watkins Q-learning on ``greedy_td``'s delta
+    (``lms_update``; ``live`` False: none). Returns the new theta and delta."""
+    delta, _, x = greedy_td(cfg, theta, s, a, r, disc, s_next)
+    return lms_update(theta, x, delta, lr, live), delta
 
 
 def online_q(cfg: FeatureMap, data: Transitions, lr: float) -> jax.Array:

@@ -22,7 +22,6 @@ from collections.abc import Callable
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 
 from qran_jax.learn import batch
 from qran_jax.learn import features as feat
@@ -35,9 +34,8 @@ def _observe(ran_config: Any, config: Any, net: LinearQ, s: jax.Array, action: j
              ) -> tuple[LinearQ, LearnInfo]:
     """Counts the transition (the engine's buffer keeps it); the TD error is the current
     solve's against the greedy bootstrap r + discount max_u Q(s', u)."""
-    fc = features_of(config, s.shape[-1])
-    target = reward + discount * jnp.max(feat.all_q_features(fc, s_next) @ net.theta)
-    error = target - feat.q_features(fc, s, action) @ net.theta
+    error, target, _ = batch.greedy_td(features_of(config, s.shape[-1]), net.theta, s, action,
+                                       reward, discount, s_next)
     return net._replace(n_updates=net.n_updates + 1), no_growth(error, target)
 
 

@@ -48,21 +48,9 @@ def init(ran_config: Any, config: Any, key: jax.Array, m: int) -> BEBFState:
                      jnp.zeros((), jnp.int32))
 
 
-def feature_map(config: Any, centres: jax.Array, count: jax.Array) -> klspi.KernelMap:
-    return klspi.KernelMap(centres, count, jnp.asarray(config.kernel_width, jnp.float32),
-                           len(config.actions))
-
-
-def _ridge(config: Any, centres: jax.Array) -> jax.Array:
-    cap, m = centres.shape
-    block = jnp.concatenate([jnp.full(klspi.linear_size(m), config.rls_ridge),
-                             jnp.full(cap, config.kernel_ridge)])
-    return jnp.tile(block, len(config.actions)).astype(jnp.float32)
-
-
 def solve(config: Any, fm: klspi.KernelMap, data: batch.Transitions) -> jax.Array:
     """LSPI's weights on the feature map (the units penalized)."""
-    return batch.lspi(fm, data, _ridge(config, fm.centres), config.lspi_iterations,
+    return batch.lspi(fm, data, klspi.ridge(config, fm.centres), config.lspi_iterations,
                       config.epsilon0)
 
 
@@ -111,13 +99,13 @@ def grow(config: Any, net: BEBFState, data: batch.Transitions) -> tuple[jax.Arra
     cap = net.centres.shape[0]
 
     def test_error(centres: jax.Array, count: jax.Array) -> jax.Array:
-        fm = feature_map(config, centres, count)
+        fm = klspi.feature_map(config, centres, count)
         d = td_errors(config, fm, test, solve(config, fm, train))
         return jnp.sum(d**2) / jnp.maximum(jnp.sum(test.mask), 1)
 
     def step(carry):
         centres, count, err, _ = carry
-        fm = feature_map(config, centres, count)
+        fm = klspi.feature_map(config, centres, count)
         c = best_centre(config, train, td_errors(config, fm, train, solve(config, fm, train)))
         grown = centres.at[count].set(c)
         new_err = test_error(grown, count + 1)
@@ -137,21 +125,20 @@ def observe(ran_config: Any, config: Any, net: BEBFState, s: jax.Array, action: 
             ) -> tuple[BEBFState, LearnInfo]:
     """Counts the transition (the engine's buffer keeps it); the TD error is the current
     solve's against the greedy bootstrap."""
-    fm = feature_map(config, net.centres, net.count)
-    target = reward + discount * jnp.max(fm.all_q_features(s_next) @ net.theta)
-    error = target - fm.q_features(s, action) @ net.theta
+    error, target, _ = batch.greedy_td(klspi.feature_map(config, net.centres, net.count),
+                                       net.theta, s, action, reward, discount, s_next)
     return net._replace(n_updates=net.n_updates + 1), no_growth(error, target)
 
 
 def refit(ran_config: Any, config: Any, net: BEBFState, data: batch.Transitions) -> BEBFState:
     """BEBF's growth from poly-1 (``grow``), then LSPI over every transition on its units."""
     centres, count = grow(config, net, data)
-    theta = solve(config, feature_map(config, centres, count), data)
+    theta = solve(config, klspi.feature_map(config, centres, count), data)
     return net._replace(centres=centres, count=count, theta=theta.astype(net.theta.dtype))
 
 
 def q(ran_config: Any, config: Any, net: BEBFState, s: jax.Array) -> jax.Array:
-    return feature_map(config, net.centres, net.count).all_q_features(s) @ net.theta
+    return klspi.feature_map(config, net.centres, net.count).all_q_features(s) @ net.theta
 
 
 def stats(config: Any, net: BEBFState) -> NetStats:

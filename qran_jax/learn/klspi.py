@@ -77,8 +77,9 @@ def kernel(centres: jax.Array, s: jax.Array, width: jax.Array) -> jax.Array:
     return jnp.exp(-jnp.sum((centres - s) ** 2, -1) / (2.0 * width**2))
 
 
-def feature_map(config: Any, net: KLSPIState) -> KernelMap:
-    return KernelMap(net.centres, net.count, jnp.asarray(config.kernel_width, jnp.float32),
+def feature_map(config: Any, centres: jax.Array, count: jax.Array) -> KernelMap:
+    """The map of the first ``count`` of ``centres`` at the config's kernel width."""
+    return KernelMap(centres, count, jnp.asarray(config.kernel_width, jnp.float32),
                      len(config.actions))
 
 
@@ -117,7 +118,7 @@ def init(ran_config: Any, config: Any, key: jax.Array, m: int) -> KLSPIState:
 
 
 def q(ran_config: Any, config: Any, net: KLSPIState, s: jax.Array) -> jax.Array:
-    return feature_map(config, net).all_q_features(s) @ net.theta
+    return feature_map(config, net.centres, net.count).all_q_features(s) @ net.theta
 
 
 def observe(ran_config: Any, config: Any, net: KLSPIState, s: jax.Array, action: jax.Array,
@@ -125,9 +126,8 @@ def observe(ran_config: Any, config: Any, net: KLSPIState, s: jax.Array, action:
             ) -> tuple[KLSPIState, LearnInfo]:
     """The ALD test of s (the dictionary may grow); the TD error is the current solve's
     against the greedy bootstrap (the engine's buffer keeps the transition for the solve)."""
-    fm = feature_map(config, net)
-    target = reward + discount * jnp.max(fm.all_q_features(s_next) @ net.theta)
-    error = target - fm.q_features(s, action) @ net.theta
+    fm = feature_map(config, net.centres, net.count)
+    error, target, _ = batch.greedy_td(fm, net.theta, s, action, reward, discount, s_next)
     centres, count, k_inv, admit, refused = ald_step(
         net.centres, net.count, net.k_inv, jnp.asarray(s, jnp.float32), fm.width,
         jnp.asarray(config.ald_threshold, jnp.float32))
@@ -136,10 +136,10 @@ def observe(ran_config: Any, config: Any, net: KLSPIState, s: jax.Array, action:
                       net.saturated | refused), info
 
 
-def ridge(config: Any, net: KLSPIState) -> jax.Array:
-    """[D] the diagonal penalty: ``rls_ridge`` on the linear part, ``kernel_ridge`` on the
-    kernel weights."""
-    cap, m = net.centres.shape
+def ridge(config: Any, centres: jax.Array) -> jax.Array:
+    """[D] the diagonal penalty of a map over ``centres`` [K, m]: ``rls_ridge`` on the linear
+    part, ``kernel_ridge`` on the kernel weights."""
+    cap, m = centres.shape
     block = jnp.concatenate([jnp.full(linear_size(m), config.rls_ridge),
                              jnp.full(cap, config.kernel_ridge)])
     return jnp.tile(block, len(config.actions)).astype(jnp.float32)
@@ -148,8 +148,8 @@ def ridge(config: Any, net: KLSPIState) -> jax.Array:
 def refit(ran_config: Any, config: Any, net: KLSPIState, data: batch.Transitions
           ) -> KLSPIState:
     """LSPI over the agent's transitions on the current dictionary's features."""
-    theta = batch.lspi(feature_map(config, net), data, ridge(config, net),
-                       config.lspi_iterations, config.epsilon0)
+    theta = batch.lspi(feature_map(config, net.centres, net.count), data,
+                       ridge(config, net.centres), config.lspi_iterations, config.epsilon0)
     return net._replace(theta=theta.astype(net.theta.dtype))
 
 
