@@ -100,8 +100,8 @@ class RLSState(NamedTuple):
 
     @property
     def theta(self) -> jax.Array:
-        """[..., D] the weights of the current solve, inv b (any leading axes)."""
-        return jnp.einsum("...ij,...j->...i", self.rls.inv, self.rls.b)
+        """[..., D] the weights of the current solve (``batch.RLS.theta``)."""
+        return self.rls.theta
 
 
 def features_of(config: Any, m: int) -> feat.FeatureConfig:
@@ -119,7 +119,7 @@ def _rls_init(ran_config: Any, config: Any, key: jax.Array, m: int) -> RLSState:
 
 def _rls_q(ran_config: Any, config: Any, net: RLSState, s: jax.Array) -> jax.Array:
     fc = features_of(config, s.shape[-1])
-    return feat.all_q_features(fc, s) @ (net.rls.inv @ net.rls.b)
+    return feat.all_q_features(fc, s) @ net.theta
 
 
 def _rls_observe(ran_config: Any, config: Any, net: RLSState, s: jax.Array, action: jax.Array,
@@ -129,7 +129,7 @@ def _rls_observe(ran_config: Any, config: Any, net: RLSState, s: jax.Array, acti
     the current solution); the info's TD error is the one before the step, against the
     greedy bootstrap r + discount max_u Q(s', u)."""
     fc = features_of(config, s.shape[-1])
-    theta = net.rls.inv @ net.rls.b
+    theta = net.theta
     x, every = feat.q_features(fc, s, action), feat.all_q_features(fc, s_next)
     q_next = every @ theta
     target = reward + discount * jnp.max(q_next)

@@ -220,6 +220,11 @@ class RLS(NamedTuple):
     inv: jax.Array  # [D, D] (A + ridge I)^-1
     b: jax.Array  # [D]
 
+    @property
+    def theta(self) -> jax.Array:
+        """[..., D] the weights of the current solve, inv b (any leading axes)."""
+        return jnp.einsum("...ij,...j->...i", self.inv, self.b)
+
 
 def rls_init(d: int, ridge: float | jax.Array) -> RLS:
     """Nothing seen: inv = I / ridge, b = 0 (theta = 0)."""
@@ -233,7 +238,7 @@ def rls_update(cfg: FeatureMap, c: RLS, s: jax.Array, a: jax.Array, r: jax.Array
     next greedy features under the current solution theta = inv b (``live`` False: none)."""
     x = cfg.q_features(s, a)
     every = cfg.all_q_features(s_next)
-    return rls_step(c, x, every[jnp.argmax(every @ (c.inv @ c.b))], r, disc, live)
+    return rls_step(c, x, every[jnp.argmax(every @ (c.theta))], r, disc, live)
 
 
 def rls_step(c: RLS, x: jax.Array, x_next: jax.Array, r: jax.Array, disc: jax.Array,
@@ -255,7 +260,7 @@ def rls_q(cfg: FeatureMap, data: Transitions, ridge: float) -> jax.Array:
 
     rows = (data.s, data.a, data.reward, data.discount, data.s_next, data.mask)
     c = jax.lax.scan(step, rls_init(cfg.size, ridge), rows)[0]
-    return c.inv @ c.b
+    return c.theta
 
 
 def greedy(cfg: FeatureMap, theta: jax.Array, s: jax.Array) -> jax.Array:

@@ -84,7 +84,7 @@ def init(ran_config: ran.RANConfig, config: Any, key: jax.Array, m: int) -> RANR
 
 
 def q(ran_config: ran.RANConfig, config: Any, net: RANRLSState, s: jax.Array) -> jax.Array:
-    return all_q_features(ran_config, net, s) @ (net.rls.inv @ net.rls.b)
+    return all_q_features(ran_config, net, s) @ net.rls.theta
 
 
 def _grow(ran_config: ran.RANConfig, units: ran.RANState, s: jax.Array, a: jax.Array,
@@ -118,7 +118,7 @@ def observe(ran_config: ran.RANConfig, config: Any, net: RANRLSState, s: jax.Arr
             ) -> tuple[RANRLSState, LearnInfo]:
     """The TD error against the greedy bootstrap, the units' growth on it, then one
     recursive LSTDQ step over the features with the new unit active."""
-    theta = net.rls.inv @ net.rls.b
+    theta = net.rls.theta
     q_s = all_q_features(ran_config, net, s) @ theta
     target = reward + discount * jnp.max(all_q_features(ran_config, net, s_next) @ theta)
     error = target - q_s[action]

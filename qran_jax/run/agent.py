@@ -179,7 +179,7 @@ def prior_action_value(cond: Condition, prior_net: ran.RANState, obs: jax.Array,
     return task_of(cond).prior(which, cond, prior_net, obs)
 
 
-def _prior_action(cond: Condition, prior_net, obs, q: jax.Array) -> jax.Array:
+def _prior_action(cond: Condition, prior_net, obs, q: jax.Array | None) -> jax.Array:
     """The behaviour policy's non-random action (eq. 3), an index into the action set."""
     if cond.q.prior == "none":
         return qlearning.greedy_action(q)
@@ -256,7 +256,8 @@ def _record(c: Condition, agent: Agent, option: Option, s: jax.Array, a: jax.Arr
         write = active & (option.left <= 0)
     terminal = term | (trunc & (c.q.timeout == "terminal"))
     disc = jnp.where(terminal, 0.0, c.q.gamma ** k.astype(jnp.float32))
-    q_next = qlearning.q_values(c.ran, agent.net, c.q, s_next)
+    # the greedy action at s' is the "none" prior's; the other priors read no Q
+    q_next = qlearning.q_values(c.ran, agent.net, c.q, s_next) if c.q.prior == "none" else None
     prior_next = _prior_action(c, agent.prior_net, obs_next, q_next)
     return batch.replay_write(agent.replay, write, s, a, reward * c.q.reward_scale, disc,
                               s_next, prior_next, term | trunc)
