@@ -28,7 +28,7 @@ RUNS = {"prior-23": [], "prior-300": ["experiment.train_episodes=300"],
 
 
 def main() -> int:
-    probe = ladder._probe_states(C.load(CONFIG), 32)
+    probe = ladder.probe_states(C.load(CONFIG), 32)
     fc = feat.FeatureConfig(kind="poly", degree=1)
     for name, extra in RUNS.items():
         cfg = C.load(CONFIG, BASE + extra)

@@ -45,7 +45,7 @@ from typing import Any, NamedTuple
 
 from qran_jax.reproduce_plan import (
     CONFIG_DIR,
-    HEADROOM_STUDY,
+    HEADROOM_STUDIES,
     Experiment,
     ReproduceError,
     check_profile,
@@ -304,7 +304,7 @@ def headroom_targets(experiments: Sequence[Experiment], config_dir: Path = CONFI
                      ) -> list[tuple[str, Any]]:
     """(label, config) of every rollout improvement to run: each of ``HEADROOM_CLAIMS`` among
     the experiments on each of ``HEADROOM_PROFILES`` (its config with that profile), and the
-    ``HEADROOM_STUDY`` study's base if it runs."""
+    base of each ``HEADROOM_STUDIES`` study that runs (labelled by its id)."""
     from qran_jax.run import config as cfg_mod
 
     out = []
@@ -315,8 +315,8 @@ def headroom_targets(experiments: Sequence[Experiment], config_dir: Path = CONFI
                 cfg = cfg_mod.load(Path(config_dir) / f"{e.claim}.toml",
                                    [*base, f"env.profile={profile}"])
                 out.append((f"{e.name}-{profile}", cfg))
-        elif e.study and e.study["study"] == HEADROOM_STUDY and e.study["part"] == "faithful":
-            out.append((HEADROOM_STUDY, e.config))
+        elif e.study and e.study["study"] in HEADROOM_STUDIES and e.study["part"] == "faithful":
+            out.append((e.study["study"], e.config))
     return out
 
 

@@ -344,6 +344,10 @@ def plan_parts(study: str, path: Path, overrides: list[str], dyn: str,
 
 
 HEADROOM_STUDY = "action-gap"  # the study whose report rows include the rollout improvement
+# the studies whose faithful base gets the rollout improvement, labelled by the study's id
+HEADROOM_STUDIES = (HEADROOM_STUDY, "beyond")
+
+
 def learner_claims() -> dict[str, Any]:
     """The claims beside which the ladder's ``in_claims`` learners run, with the paper's Q-RAN
     numbers their rows are judged against."""

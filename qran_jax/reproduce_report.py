@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from qran_jax.reproduce_plan import (
+    HEADROOM_STUDIES,
     HEADROOM_STUDY,
     ReproduceError,
     dynamics_list,
@@ -26,6 +27,7 @@ from qran_jax.reproduce_plan import (
 )
 from qran_jax.run import compile_cache
 from qran_jax.run import results as results_mod
+from qran_jax.study import beyond as beyond_mod
 from qran_jax.study import claim_analyses, report, switching_line, verdicts
 from qran_jax.study import claims as claims_mod
 from qran_jax.study import controls as controls_mod
@@ -34,6 +36,7 @@ from qran_jax.study import provenance as provenance_mod
 from qran_jax.study import studies as studies_mod
 from qran_jax.viz.report_figures import (
     KeptStrips,
+    beyond_figure,
     control_figures,
     kept_strips,
     ladder_figure,
@@ -185,7 +188,7 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
                 metas.append(_run_meta(run, claim, dyn))
             results.append(res)
     found = study_runs(runs_dir)
-    studies, takes = [], []
+    studies, takes, past = [], [], []
     for dyn in dynamics_list(dynamics):
         of_dyn = []
         for study in studies_mod.STUDY_IDS:
@@ -195,6 +198,9 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
             res = studies_mod.analyze_study(study, runs_of, dyn if both else "")
             if study == HEADROOM_STUDY:
                 res.headroom = headroom_docs(runs_dir, HEADROOM_STUDY)
+            if study == beyond_mod.STUDY:
+                past.append(beyond_section(runs_of, runs_dir, fig_dir, dyn if both else ""))
+                n_fig += 1
             if res.cells:
                 res.figures = [study_figure(res, fig_dir)]
                 n_fig += 1
@@ -211,7 +217,7 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
         n_fig += len(res.figures)
         metas += [_run_meta(r, cid[0], "-") for r in runs_of]
         controls.append(res)
-    headroom = [d for d in headroom_docs(runs_dir) if d.get("label") != HEADROOM_STUDY]
+    headroom = [d for d in headroom_docs(runs_dir) if d.get("label") not in HEADROOM_STUDIES]
     ladder = ladder_mod.analyze(ladder_mod.load(runs_dir, _ladder_order()))
     ladder_fig = ladder_figure(ladder.docs, fig_dir) if ladder.docs else None
     n_fig += ladder_fig is not None
@@ -220,7 +226,7 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
                               line_figures(line_docs, fig_dir))
     n_fig += len(line.figures)
     text = report.render(results, provenance, metas, command, studies, takes, controls,
-                         headroom, line, report.LadderSection(ladder, ladder_fig))
+                         headroom, line, report.LadderSection(ladder, ladder_fig), past)
     write_atomic(out / "REPORT.md", text)
     write_atomic(out / "report.json", json.dumps(
         {"provenance": provenance, "runs": metas, "claims": [r.to_dict() for r in results],
@@ -229,9 +235,25 @@ def write_report(out: Path, claims_run: Sequence[str], dynamics: str, provenance
          "controls": [c.to_dict() for c in controls],
          "headroom": [{k: v for k, v in d.items() if k != "config"} for d in headroom],
          "switching_line": [{k: v for k, v in d.items() if k != "config"} for d in line_docs],
-         "ladder": ladder.docs,
+         "ladder": ladder.docs, "beyond": [b.to_dict() for b in past],
          "rule": verdicts.RULE, "claims_run_now": list(claims_run)}, indent=2, default=str))
     return out / "REPORT.md", n_fig
+
+
+def beyond_section(runs: Sequence[results_mod.RunData], runs_dir: Path, fig_dir: Path,
+                   dynamics: str) -> beyond_mod.Section:
+    """The study "beyond" analysed (``beyond.analyze``: its rollout step's documents, the
+    reasons at the probe of its faithful part's config where the parts saved nets) and its
+    figure drawn."""
+    probe = None
+    if any(k.startswith("trajnet_q_") for r in runs for k in r.arrays):
+        from qran_jax.run import config as cfg_mod
+
+        probe = ladder_mod.probe_states(cfg_mod.from_dict(runs[0].config),
+                                        beyond_mod.PROBE_TRAJECTORIES)
+    section = beyond_mod.analyze(runs, headroom_docs(runs_dir, beyond_mod.STUDY), probe, dynamics)
+    section.figure = beyond_figure(section.to_dict(), runs[0].seeds, fig_dir)
+    return section
 
 
 def _ladder_order() -> list[str]:

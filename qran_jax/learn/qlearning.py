@@ -159,6 +159,16 @@ class QConfig:
       fallback_margin: the margin of the evaluated controller "qran_fallback" (a conservative
         greedy that falls back on the prior: the prior's action unless another action's Q
         exceeds the prior action's by more than this), in units of Q.
+      behaviour_spibb: beyond the paper (issue 43): with ``behaviour_after``, SPIBB's action
+        (``spibb.choice``, Laroche et al., 2019): the prior's where the agent's own data hold
+        fewer than ``spibb_threshold`` visits of the prior's action in the state's cell of the
+        ``spibb_bins`` grid, else the greedy action among the actions visited at least that
+        often there (the evaluated "qran_spibb" as the behaviour; exclusive with
+        ``behaviour_fallback``; static).
+      spibb_threshold: N_wedge of SPIBB ("qran_spibb" and ``behaviour_spibb``): the visits of
+        a (cell, action) pair, in transitions, at which it counts as seen; 0 sees every pair.
+      spibb_bins: cells per state dimension of SPIBB's grid of visit counts over the
+        normalized state box [0, 1]^m (bins^m cells of A counts; static).
     """
 
     actions: tuple[float, ...] = (-8.0, 8.0)
@@ -198,6 +208,9 @@ class QConfig:
     behaviour_after: int = 0
     behaviour_fallback: bool = False
     fallback_margin: float = 0.01
+    behaviour_spibb: bool = False
+    spibb_threshold: float = 10.0
+    spibb_bins: int = 8
 
     def __post_init__(self) -> None:
         own = "QConfig"
@@ -244,9 +257,17 @@ class QConfig:
         check_range(own, "fallback_margin", self.fallback_margin, 0.0, 1e6)
         check_int(own, "decision_period", self.decision_period, 1, 1000)
         check_int(own, "behaviour_after", self.behaviour_after, 0)
-        if self.behaviour_fallback and not self.behaviour_after:
-            raise ValueError("behaviour_fallback = True: it falls back on the prior after "
-                             "behaviour_after episodes; allowed with it: behaviour_after >= 1")
+        check_range(own, "spibb_threshold", self.spibb_threshold, 0.0, 1e9)
+        check_int(own, "spibb_bins", self.spibb_bins, 1, 64)
+        for rule, on in (("behaviour_fallback", self.behaviour_fallback),
+                         ("behaviour_spibb", self.behaviour_spibb)):
+            if on and not self.behaviour_after:
+                raise ValueError(f"{rule} = True: a rule for the learner's own action, taken "
+                                 "after behaviour_after episodes; allowed with it: "
+                                 "behaviour_after >= 1")
+        if self.behaviour_fallback and self.behaviour_spibb:
+            raise ValueError("behaviour_fallback = True, behaviour_spibb = True: two rules for "
+                             "the behaviour's own action; allowed: one of them")
 
     def _check_transition_learner(self) -> None:
         """A learner of whole transitions (``Learner.observe``) forms its own bootstrap: the
@@ -287,13 +308,14 @@ jax.tree_util.register_dataclass(
     QConfig,
     data_fields=["gamma", "epsilon0", "reward_scale", "mlp_lr", "tile_lr", "poly_lr",
                  "rls_ridge", "lms_lr", "kernel_width", "ald_threshold", "kernel_ridge",
-                 "fallback_margin"],
+                 "fallback_margin", "spibb_threshold"],
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
                  "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
                  "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "features",
                  "lspi_iterations", "replay_capacity", "refit_every", "advantage",
                  "clip_targets",
-                 "double", "decision_period", "behaviour_after", "behaviour_fallback"],
+                 "double", "decision_period", "behaviour_after", "behaviour_fallback",
+                 "behaviour_spibb", "spibb_bins"],
 )
 
 

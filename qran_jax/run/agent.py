@@ -22,8 +22,8 @@ import jax
 import jax.numpy as jnp
 
 from qran_jax import tasks
-from qran_jax.learn import batch, learner_health, qlearning, ran
-from qran_jax.run.config import DISCRETE, FALLBACK, Config, SupervisedConfig
+from qran_jax.learn import batch, learner_health, qlearning, ran, spibb
+from qran_jax.run.config import DISCRETE, FALLBACK, SPIBB, Config, SupervisedConfig
 from qran_jax.tasks import protocol
 
 # fold_in tags that separate the random streams of one seed.
@@ -127,7 +127,9 @@ class Agent(NamedTuple):
     ``net`` is the Q-network (``qlearning.QNet``: a RAN, per-action RANs or an MLP); ``health``
     counts what the health measures need (``learner_health.HealthLog``; it changes no other number);
     ``option`` is the action held under a decision period (``Option``); ``replay`` the
-    agent's own transitions for a batch learner (``batch.Replay``; no rows for the others).
+    agent's own transitions for a batch learner (``batch.Replay``; no rows for the others);
+    ``visits`` SPIBB's counts of its transitions per grid cell and action (``spibb.init``;
+    zero size unless ``behaviour_spibb`` or "qran_spibb" reads them: ``needs_visits``).
     """
 
     env_state: Any
@@ -143,6 +145,7 @@ class Agent(NamedTuple):
     health: learner_health.HealthLog
     option: Option
     replay: batch.Replay
+    visits: jax.Array
 
 
 def task_of(cond: Condition) -> protocol.Task:
@@ -166,10 +169,23 @@ def state_dim(cond: Condition) -> int:
     return jax.eval_shape(lambda o: learner_state(cond, o), obs).shape[-1]
 
 
+def net_shapes(cond: Condition) -> tuple[Any, Any]:
+    """The shapes of a condition's (Q-network, supervised net), as ``jax.eval_shape`` gives
+    (the ``like`` of ``results.saved_net``)."""
+    return jax.eval_shape(lambda key: (qlearning.init_net(cond.ran, cond.q, key, state_dim(cond)),
+                                       ran.init(cond.supervised_ran)), jax.random.key(0))
+
+
 def needs_supervised(cond: Condition, evaluated: tuple[str, ...]) -> bool:
     """Whether the supervised RAN controller must be trained: it is the prior or is evaluated
     (as it is or discretized)."""
     return cond.q.prior == "ran" or "ran" in evaluated or "ran" + DISCRETE in evaluated
+
+
+def needs_visits(cond: Condition, evaluated: tuple[str, ...]) -> bool:
+    """Whether the agent counts its transitions for SPIBB: its behaviour is SPIBB's
+    (``behaviour_spibb``) or "qran_spibb" is evaluated."""
+    return cond.q.behaviour_spibb or SPIBB in evaluated
 
 
 def prior_action_value(cond: Condition, prior_net: ran.RANState, obs: jax.Array,
@@ -194,15 +210,34 @@ def fallback_choice(q: jax.Array, prior: jax.Array, margin: jax.Array) -> jax.Ar
     return jnp.where(q[best] - q[prior] > margin, best, prior)
 
 
-def _behaviour_choice(cond: Condition, agent: Agent, q: jax.Array) -> jax.Array:
-    """Eq. (3)'s non-random action: the prior's, or after ``behaviour_after`` episodes (beyond
-    the paper: learning from its own episodes) the learner's greedy one (with
-    ``behaviour_fallback``, ``fallback_choice`` at ``fallback_margin``)."""
+def spibb_choice(cond: Condition, visits: jax.Array, s: jax.Array, q: jax.Array,
+                 prior: jax.Array) -> jax.Array:
+    """``spibb.choice`` at learner state ``s`` on the agent's ``visits`` (at ``spibb_threshold``).
+
+    Raises:
+      ValueError: at trace time, where the agent counted nothing (``needs_visits`` was False).
+    """
+    if visits is None or visits.size == 0:
+        raise ValueError(f"{SPIBB} reads the agent's visit counts (Agent.visits), and none were "
+                         "kept or passed")
+    return spibb.choice(q, prior, visits[spibb.cell(s, visits.shape[0])],
+                        cond.q.spibb_threshold)
+
+
+def _behaviour_choice(cond: Condition, agent: Agent, s: jax.Array, q: jax.Array) -> jax.Array:
+    """Eq. (3)'s non-random action at learner state ``s``: the prior's, or after
+    ``behaviour_after`` episodes (beyond the paper: learning from its own episodes) the
+    learner's greedy one (with ``behaviour_fallback``, ``fallback_choice`` at
+    ``fallback_margin``; with ``behaviour_spibb``, ``spibb_choice``)."""
     prior = _prior_action(cond, agent.prior_net, agent.obs, q)
     if cond.q.behaviour_after == 0:  # never: the paper (static, so nothing more is computed)
         return prior
-    own = (fallback_choice(q, prior, cond.q.fallback_margin) if cond.q.behaviour_fallback
-           else qlearning.greedy_action(q))
+    if cond.q.behaviour_fallback:
+        own = fallback_choice(q, prior, cond.q.fallback_margin)
+    elif cond.q.behaviour_spibb:
+        own = spibb_choice(cond, agent.visits, s, q, prior)
+    else:
+        own = qlearning.greedy_action(q)
     return jnp.where(agent.episode >= cond.q.behaviour_after, own, prior)
 
 
@@ -263,6 +298,18 @@ def _record(c: Condition, agent: Agent, option: Option, s: jax.Array, a: jax.Arr
                               s_next, prior_next, term | trunc)
 
 
+def _count(c: Condition, agent: Agent, option: Option, s: jax.Array, a: jax.Array,
+           active: jax.Array) -> jax.Array:
+    """The agent's SPIBB visits (``spibb.update``) with the step's transition, where the learner
+    learns one (as ``_record`` writes it: under a decision period the option's decision state
+    and held action at its end; none from a frozen agent, ``active`` False)."""
+    if agent.visits.size == 0:  # nothing reads the counts (static)
+        return agent.visits
+    if c.q.decision_period > 1:
+        s, a, active = option.s0, option.held, active & (option.left <= 0)
+    return spibb.update(agent.visits, s, a, active)
+
+
 def refit(setup: Setup, agent: Agent) -> Agent:
     """The agent with its batch learner solved over its buffer (``Learner.refit``); others
     unchanged."""
@@ -316,7 +363,7 @@ def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None
     q = qlearning.q_values(c.ran, agent.net, c.q, s)
     n_eps = agent.episode if c.q.epsilon_unit == "episode" else agent.steps
     eps = qlearning.exploration_rate(c.q, n_eps)
-    a = qlearning.behaviour_action(k_act, _behaviour_choice(c, agent, q), eps,
+    a = qlearning.behaviour_action(k_act, _behaviour_choice(c, agent, s, q), eps,
                                    len(c.q.actions))
     option = agent.option
     if c.q.decision_period > 1:
@@ -333,6 +380,7 @@ def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None
         net, linfo = _learn(c, agent.net, s, a, reward, obs, term, trunc, k_learn)
     active = agent.episode < (n_episodes if limit is None else limit)
     replay = _record(c, agent, option, s, a, reward, obs, term, trunc, active)
+    visits = _count(c, agent, option, s, a, active)
     health = learner_health.update_health(agent.health, q, info["failure"], linfo.inserted,
                                      return_bounds(c))
     diverged = agent.diverged | ~jnp.isfinite(linfo.td_error) | ~jnp.all(jnp.isfinite(q))
@@ -344,14 +392,16 @@ def advance(setup: Setup, agent: Agent, n_episodes: int, limit: jax.Array | None
         diverged=diverged,
         log=_log_episode(agent._replace(ep_return=ep_return, diverged=diverged), done,
                          info["goal"], qlearning.net_stats(c.q, net), n_episodes),
-        health=health, option=option, replay=replay,
+        health=health, option=option, replay=replay, visits=visits,
     )
     # A frozen agent's episode index is out of range, so its log write was dropped already,
-    # and it writes no transition: selecting the [n_episodes] and [C] buffers too would cost
-    # O(n_episodes + C) per step.
+    # and it writes no transition and counts no visit: selecting the [n_episodes] and [C]
+    # buffers and the grid too would cost O(n_episodes + C + cells) per step.
+    skip = dict(log=None, replay=None, visits=None)
     kept = jax.tree.map(lambda n, o: jnp.where(active, n, o),
-                        new._replace(log=None, replay=None), agent._replace(log=None, replay=None))
-    return kept._replace(log=new.log, replay=replay), PendingReset(done & active, k_reset)
+                        new._replace(**skip), agent._replace(**skip))
+    return (kept._replace(log=new.log, replay=replay, visits=visits),
+            PendingReset(done & active, k_reset))
 
 
 def collect_demo(setup: Setup) -> tuple[jax.Array, jax.Array]:
@@ -372,8 +422,10 @@ def supervised_net(setup: Setup, needed: bool) -> ran.RANState:
     return net
 
 
-def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
-    """A fresh learner: Q = 0 everywhere (an empty RAN, K = 0, Section III), first start pose."""
+def init_agent(setup: Setup, n_episodes: int, needs_sup: bool, needs_count: bool = False
+               ) -> Agent:
+    """A fresh learner: Q = 0 everywhere (an empty RAN, K = 0, Section III), first start pose;
+    with ``needs_count`` (``needs_visits``) SPIBB's grid of no visits, else a zero-size one."""
     obs, env_state = task_of(setup.cond).reset(jax.random.fold_in(setup.key, FIRST_RESET),
                                                setup.cond.env)
     zeros = lambda dt: jnp.zeros((n_episodes,), dt)  # noqa: E731
@@ -391,7 +443,12 @@ def init_agent(setup: Setup, n_episodes: int, needs_sup: bool) -> Agent:
         option=init_option(c),
         replay=batch.replay_init(qlearning.replay_rows(c.q, n_episodes, c.env.t_max),
                                  state_dim(c)),
+        visits=spibb.init(c.q.spibb_bins if needs_count else 0, state_dim(c),
+                          len(c.q.actions)),
     )
+
+
+LEARNED = ("qran", FALLBACK, SPIBB)  # the controllers that act on the learned Q
 
 
 class Outcome(NamedTuple):
@@ -402,27 +459,29 @@ class Outcome(NamedTuple):
     failure: jax.Array
 
 
-def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str) -> jax.Array:
+def controller_action(setup: Setup, net, prior_net, obs: jax.Array, which: str,
+                      visits: jax.Array | None = None) -> jax.Array:
     """The task's action of evaluated controller ``which``: "qran" (greedy on Q), one of the
     task's priors (docking: "linear", "ran"; a rotational velocity in deg/s) or a prior's
     "<prior>_discrete" (its action mapped to the nearest of the action set: the behaviour
     policy of eq. (3) with epsilon = 0); "qran_fallback" (greedy on Q, but the behaviour
-    prior's action unless another's Q exceeds it by ``q.fallback_margin``)."""
+    prior's action unless another's Q exceeds it by ``q.fallback_margin``); "qran_spibb"
+    (``spibb_choice`` on the agent's ``visits``, which only it reads)."""
     c = setup.cond
-    if which in ("qran", FALLBACK):
-        q = qlearning.q_values(c.ran, net, c.q, learner_state(c, obs))
+    if which in LEARNED:
+        s = learner_state(c, obs)
+        q = qlearning.q_values(c.ran, net, c.q, s)
         best = qlearning.greedy_action(q)
         if which == FALLBACK:
             best = fallback_choice(q, _prior_action(c, prior_net, obs, q), c.q.fallback_margin)
+        if which == SPIBB:
+            best = spibb_choice(c, visits, s, q, _prior_action(c, prior_net, obs, q))
         return task_of(c).action(c.q.actions, best)
     if which.endswith(DISCRETE):
         v = prior_action_value(c, prior_net, obs, which.removesuffix(DISCRETE))
         task = task_of(c)
         return task.action(c.q.actions, task.nearest(v, jnp.asarray(c.q.actions)))
     return prior_action_value(c, prior_net, obs, which)
-
-
-LEARNED = ("qran", FALLBACK)  # the controllers that act on the learned Q
 
 
 def curve_controllers(controllers: Sequence[str]) -> tuple[str, ...]:
@@ -441,16 +500,16 @@ def program_names(controllers: Sequence[str], prior: str) -> tuple[str, ...]:
 
 
 def chosen_action(setup: Setup, net, prior_net, obs: jax.Array, names: tuple[str, ...],
-                  index: jax.Array) -> jax.Array:
+                  index: jax.Array, visits: jax.Array | None = None) -> jax.Array:
     """``controller_action`` of ``names[index]`` with ``index`` traced: one compiled program
     serves every controller of ``names`` (only the chosen branch runs)."""
-    return jax.lax.switch(index, [functools.partial(controller_action, which=n) for n in names],
-                          setup, net, prior_net, obs)
+    return jax.lax.switch(index, [functools.partial(controller_action, which=n, visits=visits)
+                                  for n in names], setup, net, prior_net, obs)
 
 
 def held_action(v: jax.Array, held: jax.Array, left: jax.Array, names: tuple[str, ...],
                 index: jax.Array, period: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Under a decision period K > 1 the Q-based controllers ("qran", "qran_fallback") of
+    """Under a decision period K > 1 the Q-based controllers (``LEARNED``) of
     ``names[index]`` hold each choice K steps, as the learner did: (the command ``v`` or the
     held one, the command held, the steps it is held for yet). Others act every step."""
     if period <= 1:
@@ -487,12 +546,14 @@ def eval_start(setup: Setup, pose_id: jax.Array) -> EvalCarry:
 
 
 def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
-              names: tuple[str, ...], index: jax.Array) -> tuple[EvalCarry, jax.Array]:
-    """Step ``t`` of an evaluation episode under controller ``names[index]``.
+              names: tuple[str, ...], index: jax.Array, visits: jax.Array | None = None
+              ) -> tuple[EvalCarry, jax.Array]:
+    """Step ``t`` of an evaluation episode under controller ``names[index]`` (``visits``: the
+    agent's SPIBB counts, which "qran_spibb" reads).
 
     ``index`` is traced, so one compiled program evaluates every controller; an episode that
-    has ended keeps its state. Under a decision period K > 1 the Q-based controllers ("qran",
-    "qran_fallback") hold each choice K steps, as the learner did.
+    has ended keeps its state. Under a decision period K > 1 the Q-based controllers
+    (``LEARNED``) hold each choice K steps, as the learner did.
 
     Returns:
       (carry, row): the task's trajectory row after the step (``Task.trajectory_fields``;
@@ -500,7 +561,7 @@ def eval_step(setup: Setup, net, prior_net, carry: EvalCarry, t: jax.Array,
     """
     obs, state, done, out, noise_key, held, left = carry
     task = task_of(setup.cond)
-    v = chosen_action(setup, net, prior_net, obs, names, index)
+    v = chosen_action(setup, net, prior_net, obs, names, index, visits)
     v, held, left = held_action(v, held, left, names, index, setup.cond.q.decision_period)
     obs2, state2, _, term, trunc, info = task.step(jax.random.fold_in(noise_key, t), state, v,
                                                    setup.cond.env)

@@ -43,7 +43,10 @@ from qran_jax.tasks.docking.profiles import DEFAULT_PROFILE
 DISCRETE = "_discrete"
 # "qran_fallback": greedy on Q unless the prior's action is within qlearning.fallback_margin
 FALLBACK = "qran_fallback"
-CONTROLLERS = ("linear", "ran", "qran", "linear" + DISCRETE, "ran" + DISCRETE, FALLBACK)
+# "qran_spibb": greedy on Q where the agent's own data have seen the prior's action often
+# enough in the state's cell, else the prior's (SPIBB, issue 43; qlearning.spibb_threshold)
+SPIBB = "qran_spibb"
+CONTROLLERS = ("linear", "ran", "qran", "linear" + DISCRETE, "ran" + DISCRETE, FALLBACK, SPIBB)
 INT_RANGE = (-(2**31), 2**31 - 1)  # every integer field ends up in an int32 array or a shape
 # A sweep with at most this many conditions is checked combination by combination when loaded;
 # a larger one is checked by engine.build (which builds every condition before any JAX work).
@@ -69,7 +72,10 @@ class ExperimentConfig:
         "ran_discrete": that prior's action mapped to the nearest of ``qlearning.actions``,
         the behaviour policy of eq. (3) without its random actions; "qran_fallback": greedy
         Q-RAN that falls back on the behaviour prior's action unless another action's Q
-        exceeds it by ``qlearning.fallback_margin``.
+        exceeds it by ``qlearning.fallback_margin``; "qran_spibb": SPIBB (``learn/spibb``),
+        the behaviour prior's action where the agent's training transitions hold fewer than
+        ``qlearning.spibb_threshold`` of it in the state's cell of a ``qlearning.spibb_bins``
+        grid, else greedy on Q among the actions seen that often there.
       chunk_steps: agent steps per compiled training chunk (progress is printed between chunks).
       trajectory_seeds: seeds whose evaluation trajectories are saved (all seeds' outcomes are).
       start_capacity: the Q-RAN's padded buffers start training at this many slots and
@@ -79,8 +85,8 @@ class ExperimentConfig:
         some sums differently at different buffer sizes, as it does at different batch sizes
         (README, "Reproducibility"), and the slots follow the batch's largest net.
       eval_at: training episodes after which the learner's greedy controllers (those of
-        ``controllers`` that act on the learned Q: "qran", "qran_fallback") are also evaluated
-        on the shared poses, for learning curves (metrics.npz ``curve_*``); each in
+        ``controllers`` that act on the learned Q: "qran", "qran_fallback", "qran_spibb") are
+        also evaluated on the shared poses, for learning curves (metrics.npz ``curve_*``); each in
         1..train_episodes - 1, increasing (the end of training is always evaluated). Every agent
         waits at each point until all have reached it, which changes no number of the run.
     """
@@ -344,11 +350,12 @@ def check_task(config: Config) -> None:
         raise ConfigError(f"[qlearning] prior = {q.prior!r}: not a prior of {named}; "
                           f"allowed: {', '.join((*task.priors, 'none'))}")
     allowed = (*task.priors, *(p + DISCRETE for p in task.priors), "qran",
-               *((FALLBACK,) if task.priors else ()))
-    if FALLBACK in config.experiment.controllers and q.prior == "none":
-        raise ConfigError(f"[experiment] controllers = {FALLBACK!r}: falls back on the prior, "
-                          "and qlearning.prior = 'none'; allowed with qlearning.prior = "
-                          f"{_or([repr(p) for p in task.priors])}")
+               *((FALLBACK, SPIBB) if task.priors else ()))
+    for name in (FALLBACK, SPIBB):
+        if name in config.experiment.controllers and q.prior == "none":
+            raise ConfigError(f"[experiment] controllers = {name!r}: falls back on the prior, "
+                              "and qlearning.prior = 'none'; allowed with qlearning.prior = "
+                              f"{_or([repr(p) for p in task.priors])}")
     for name in config.experiment.controllers:
         if name not in allowed:
             raise ConfigError(f"[experiment] controllers = {name!r}: not a controller of "

@@ -40,6 +40,7 @@ from qran_jax.run.agent import (
     eval_step,
     init_agent,
     needs_supervised,
+    needs_visits,
     program_names,
     refit,
     reset_done,
@@ -85,11 +86,12 @@ def with_keys(setup: Setup) -> Setup:
                           root=jax.random.wrap_key_data(setup.root))
 
 
-@cpu_tuning.jit(static_argnames=("n_episodes", "needs_sup"))
-def init_batch(setups: Setup, n_episodes: int, needs_sup: bool) -> Agent:
+@cpu_tuning.jit(static_argnames=("n_episodes", "needs_sup", "needs_count"))
+def init_batch(setups: Setup, n_episodes: int, needs_sup: bool, needs_count: bool = False
+               ) -> Agent:
     """``init_agent`` for every row of ``setups`` (raw keys)."""
     return sharding.per_device(jax.vmap(lambda s: init_agent(with_keys(s), n_episodes,
-                                                             needs_sup)))(setups)
+                                                             needs_sup, needs_count)))(setups)
 
 
 def reset_slots(batch: int) -> int:
@@ -162,8 +164,9 @@ def refit_batch(setups: Setup, agents: Agent) -> Agent:
 
 @cpu_tuning.jit(static_argnames=("n_poses", "names"))
 def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n_poses: int,
-               names: tuple[str, ...]):
-    """Greedy evaluation of controller ``names[index]`` for every agent from every shared pose.
+               names: tuple[str, ...], visits: jax.Array | None = None):
+    """Greedy evaluation of controller ``names[index]`` for every agent from every shared pose
+    (``visits``: the agents' SPIBB counts, ``Agent.visits``, which "qran_spibb" reads).
 
     One program for all controllers (``index`` is traced) and for outcomes and trajectories:
     the steps run for all episodes at once until every one has ended (or ``t_max``), and the
@@ -177,11 +180,12 @@ def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n
       ended), k = ``len(rows)``, D the device count.
     """
     local = functools.partial(_eval_local, n_poses=n_poses, names=names)
-    return sharding.per_device(local, replicated=(3, 4))(setups, nets, priors, index, rows)
+    return sharding.per_device(local, replicated=(3, 4))(setups, nets, priors, index, rows,
+                                                         visits)
 
 
-def _eval_local(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n_poses: int,
-                names: tuple[str, ...]):
+def _eval_local(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, visits,
+                n_poses: int, names: tuple[str, ...]):
     """``eval_batch`` on one device's agents."""
     keyed = jax.vmap(with_keys)(setups)
     t_max = setups.cond.env.t_max
@@ -190,9 +194,10 @@ def _eval_local(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, 
     mine = ((own >= 0) & (own < n_local))[:, None]
     own = jnp.clip(own, 0, n_local - 1)
     start = jax.vmap(lambda s: jax.vmap(lambda p: eval_start(s, p))(jnp.arange(n_poses)))(keyed)
-    step = jax.vmap(jax.vmap(lambda s, n, pr, c, t: eval_step(s, n, pr, c, t, names, index),
-                             in_axes=(None, None, None, 0, None)),
-                    in_axes=(0, 0, 0, 0, None))
+    step = jax.vmap(jax.vmap(lambda s, n, pr, v, c, t: eval_step(s, n, pr, c, t, names, index,
+                                                                  v),
+                             in_axes=(None, None, None, None, 0, None)),
+                    in_axes=(0, 0, 0, 0, 0, None))
     k = rows.shape[0]
     fields = task_of(setups.cond).trajectory_fields
     traj = jnp.zeros((t_max, k, n_poses, len(fields)), jnp.result_type(float))
@@ -201,7 +206,7 @@ def _eval_local(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, 
     def body(loop):
         t, carry, traj, mask = loop
         live = ~carry.done[own] & mine
-        carry, row = step(keyed, nets, priors, carry, t)
+        carry, row = step(keyed, nets, priors, visits, carry, t)
         return (t + 1, carry, traj.at[t].set(row[own]), mask.at[t].set(live))
 
     _, carry, traj, mask = jax.lax.while_loop(
@@ -261,11 +266,13 @@ class Group:
       indices: the conditions' positions in ``Program.labels``.
       conditions: their parameters.
       needs_supervised: the supervised RAN controller is trained (prior "ran" or evaluated).
+      needs_visits: the agents count their transitions for SPIBB (``agent.needs_visits``).
     """
 
     indices: tuple[int, ...]
     conditions: tuple[Condition, ...]
     needs_supervised: bool
+    needs_visits: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,7 +300,8 @@ class Program:
 
     def init(self, group: Group, setups: Setup) -> Agent:
         """Fresh agents for the group's (sharded) ``setups``."""
-        return init_batch(setups, self.experiment.train_episodes, group.needs_supervised)
+        return init_batch(setups, self.experiment.train_episodes, group.needs_supervised,
+                          group.needs_visits)
 
     def chunk(self, setups: Setup, agents: Agent, until: int | None = None) -> Agent:
         """One compiled training chunk of ``experiment.chunk_steps`` (``agents`` is donated);
@@ -472,7 +480,7 @@ class Program:
         for which in exp.controllers if controllers is None else controllers:
             out, (traj, mask) = eval_batch(setups, agents.net, agents.prior_net,
                                            jnp.int32(names.index(which)), rows, exp.eval_poses,
-                                           names)
+                                           names, agents.visits)
             outcomes[which] = jax.tree.map(lambda x: x[:n_real], sharding.gather(out))
             if len(rows):
                 slots = trajectory_slots(rows, jax.tree.leaves(setups)[0].shape[0])
@@ -674,7 +682,8 @@ def build(config: Config) -> Program:
         by_structure.setdefault(jax.tree.structure(cond), []).append(i)
     groups = tuple(
         Group(tuple(members), tuple(parts[i] for i in members),
-              needs_supervised(parts[members[0]], exp.controllers))
+              needs_supervised(parts[members[0]], exp.controllers),
+              needs_visits(parts[members[0]], exp.controllers))
         for members in by_structure.values()
     )
     return Program(exp, tuple(labels for labels, _ in conds), groups)

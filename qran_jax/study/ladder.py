@@ -223,15 +223,21 @@ def run_cell(cfg: Any, cell: Cell, spec: LadderSpec, seeds: int
 
 def sign_agreement(cfg: feat.FeatureConfig, thetas: jax.Array, probe_s: np.ndarray,
                    probe_sign: np.ndarray, probe_pi: np.ndarray) -> float | None:
-    """Share of (seed, state) where the learned gap's sign against the prior's action equals
-    the true one (``value_probe.resolved_sign``'s, ties and unresolved states left out)."""
+    """``gap_agreement`` of the linear Q's theta [S, D] on features ``cfg`` at the probe."""
+    s = jnp.asarray(probe_s, jnp.float32)
+    q = np.asarray(jax.vmap(lambda th: jax.vmap(lambda x: feat.all_q_features(cfg, x) @ th)(s))(
+        thetas))  # [S, n, A]
+    return gap_agreement(q, probe_sign, probe_pi)
+
+
+def gap_agreement(q: np.ndarray, probe_sign: np.ndarray, probe_pi: np.ndarray) -> float | None:
+    """Share of (seed, state) where the learned gap's sign against the prior's action (Q [S, n,
+    A] at the probe's n states) equals the true one (``value_probe.resolved_sign``'s, ties and
+    unresolved states left out)."""
     keep = np.isfinite(probe_sign) & (probe_sign != 0)
     if not keep.any():
         return None
-    s = jnp.asarray(probe_s[keep], jnp.float32)
-    pi = probe_pi[keep]
-    q = np.asarray(jax.vmap(lambda th: jax.vmap(lambda x: feat.all_q_features(cfg, x) @ th)(s))(
-        thetas))  # [S, n, A]
+    q, pi = np.asarray(q)[:, keep], probe_pi[keep]
     own = np.take_along_axis(q, pi[None, :, None], -1)[..., 0]
     others = np.where(np.arange(q.shape[-1])[None, None] == pi[None, :, None], -np.inf, q)
     learned = np.sign(own - others.max(-1))
@@ -239,19 +245,21 @@ def sign_agreement(cfg: feat.FeatureConfig, thetas: jax.Array, probe_s: np.ndarr
 
 
 def line_angle_deg(thetas: np.ndarray, cp: ControllerParams, env: EnvParams) -> list[float]:
-    """Per seed, the angle (deg, 0 to 180) between the normal of poly-1's learned switching line
-    (Q(s, +8) - Q(s, -8) = 0 in x = 2 s - 1) and the prior's (K_alpha alpha + K_beta beta = 0,
-    alpha = limit_alpha x_alpha, beta = limit_beta x_beta): 0 the same line and side, 180 the
-    same line with the actions swapped."""
+    """Per seed, ``normal_angle_deg`` of poly-1's learned switching line, Q(s, +8) - Q(s, -8)
+    = 0 in x = 2 s - 1, from its weights theta [S, 6]."""
+    return [normal_angle_deg(th[4:6] - th[1:3], cp, env) for th in np.asarray(thetas, np.float64)]
+
+
+def normal_angle_deg(normal: np.ndarray, cp: ControllerParams, env: EnvParams) -> float:
+    """The angle (deg, 0 to 180) between a learned switching line's normal [x_alpha, x_beta]
+    (of the gap Q(s, +8) - Q(s, -8)) and the prior's (K_alpha alpha + K_beta beta = 0, alpha =
+    limit_alpha x_alpha, beta = limit_beta x_beta): 0 the same line and side, 180 the same line
+    with the actions swapped."""
     prior = np.array([cp.k_alpha * float(env.alpha_limit_deg),
                       cp.k_beta * float(env.beta_limit_deg)])
-    out = []
-    for th in np.asarray(thetas, np.float64):
-        diff = th[3:6] - th[0:3]  # [bias, x_alpha, x_beta] of Q(+8) - Q(-8)
-        n = diff[1:]
-        cos = n @ prior / max(np.linalg.norm(n) * np.linalg.norm(prior), 1e-300)
-        out.append(math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))))
-    return out
+    n = np.asarray(normal, np.float64)
+    cos = n @ prior / max(np.linalg.norm(n) * np.linalg.norm(prior), 1e-300)
+    return math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0))))
 
 
 def _stats(goal: np.ndarray, steps: np.ndarray) -> dict[str, Any]:
@@ -276,7 +284,7 @@ def cell_result(cell: Cell, learned: Outcome, base: Outcome, linear: Outcome,
     }
 
 
-def _probe_states(cfg: Any, trajectories: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def probe_states(cfg: Any, trajectories: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """States of the behaviour's own episodes with the true gap's resolved sign (issue 29's
     probe: H = 1, epsilon 0, 4 rollouts, 9 states per episode), for the sign agreement."""
     from qran_jax.study import value_probe as vp  # its probe: the sign agreement's reference
@@ -295,7 +303,7 @@ def run(spec: LadderSpec, cfg: Any, runs_dir: Path, seeds: int, stream=None,
     does not read Q, so cells of one (epsilon, H) see the same transitions (the seeds' training
     streams), their first E episodes."""
     stream = stream or sys.stderr
-    probe = _probe_states(cfg, spec.probe_trajectories)
+    probe = probe_states(cfg, spec.probe_trajectories)
     for cell in spec.cells:
         t1 = time.perf_counter()
         learned, base, linear, thetas = run_cell(cfg, cell, spec, seeds)

@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 from qran_jax.base import numfmt
 from qran_jax.base.stats import finite
 from qran_jax.run import cpu_target
+from qran_jax.study import beyond as beyond_mod
 from qran_jax.study import controls as controls_mod
 from qran_jax.study import ladder as ladder_mod
 from qran_jax.study.claims import CLAIMS, NAMES, ClaimResult
@@ -440,6 +441,66 @@ def render_ladder(section: LadderSection) -> list[str]:
     return out
 
 
+def _point(q: Mapping[str, Any] | None) -> str:
+    """"rate [ci] in steps" of a study "beyond" point ("" where the part has none)."""
+    if q is None:
+        return ""
+    st = q["steps"]
+    return f"{fmt_vci(q['rate']['rate'], q['rate']['ci'])} in {fmt(st['mean'], '.0f')}"
+
+
+def _answer(a: Mapping[str, Any], best_is: str) -> str:
+    """"yes: parts" or "no (the best ...: part, rate in steps)" of ``beyond.matches``/``past``."""
+    if a["parts"]:
+        return f"**Yes**: {', '.join(a['parts'])}."
+    best = f"{a['best']}, {_point(a['best_point'])}" if a["best"] else "none run"
+    return f"**No** ({best_is}: {best})."
+
+
+def render_beyond(section: beyond_mod.Section | None) -> list[str]:
+    """The markdown of "Past the behaviour" (study "beyond", issue 43); none if not run."""
+    if section is None:
+        return []
+    d, m, p = section.to_dict(), beyond_mod.MATCH, beyond_mod.PAST
+    eps = sorted({q["episodes"] for part in section.parts for q in part.points})
+    out = [f"## Past the behaviour{' (' + section.dynamics + ')' if section.dynamics else ''}",
+           "", "The study `beyond` (docs/studies.md): each learner trained on the prior's "
+           "behaviour, or on its own after `behaviour_after` episodes; greedy success [95 %] "
+           "in mean steps at each point.", "",
+           f"- Does a constructive learner match poly-1 RLS-TD at {m['episodes']} episodes "
+           f"(success lower bound >= {m['lower']} in <= {m['steps']:.0f} steps)? "
+           + _answer(d["match"], "the best"),
+           f"- Does a learner on its own episodes dock >= {p['rate']} in <= {p['steps']:.0f} "
+           f"steps by {p['episodes']} episodes? " + _answer(d["past"], "the best at the end"),
+           "", "| part | learner | data | " + " | ".join(f"{e} ep." for e in eps)
+           + " | basis at the end |", "|---" * (len(eps) + 4) + "|"]
+    for part in section.parts:
+        data = f"own after {part.own_after}" if part.own_after else "prior's"
+        out.append(_row(part.name, part.learner, data, *(_point(part.at(e)) for e in eps),
+                        fmt(part.points[-1]["basis"], ".1f")))
+    refs = [(f"{beyond_mod.REFERENCE_NAMES.get(k, k)} (reference)", v)
+            for k, v in section.references.items()]
+    refs += [(f"rollout step H = {r['decision_period']} (reference, {r['poses']} poses)",
+              r["improved"]) for r in section.rollout]
+    out += [_row(name, "", "", _point({**ref, "episodes": 0}), *[""] * len(eps))
+            for name, ref in refs]
+    why = [part for part in section.parts if part.reasons]
+    if why:
+        out += ["", "Measured reasons at the end of training (the saved nets, at the behaviour's "
+                "own states): the sign agreement of the learned gap with the true one, the "
+                "angle of the line fitted to the learned gap to the prior's line (degrees, "
+                "median [quartiles]) and the gap's share off that line.", "",
+                "| part | nets | sign agreement | line angle | gap off the line |",
+                "|---|---|---|---|---|"]
+        out += [_row(x.name, x.reasons["nets"], fmt(x.reasons["agreement"], ".2f"),
+                     f"{x.reasons['angle_deg']:.1f} [{x.reasons['angle_iqr'][0]:.1f}, "
+                     f"{x.reasons['angle_iqr'][1]:.1f}]", fmt(x.reasons["off_line"], ".2f"))
+                for x in why]
+    if section.figure:
+        out += ["", f"![beyond]({section.figure})"]
+    return out + [""]
+
+
 def headline(results: Sequence[ClaimResult], headroom: Sequence[Mapping[str, Any]],
              studies: Sequence[StudyResult] | None,
              line: Sequence[LineRow] = ()) -> list[str]:
@@ -567,7 +628,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
            takes: Sequence[TakesResult] = (),
            controls: Sequence[controls_mod.ControlResult] = (),
            headroom: Sequence[Mapping[str, Any]] = (),
-           line: LineSection | None = None, ladder: LadderSection | None = None) -> str:
+           line: LineSection | None = None, ladder: LadderSection | None = None,
+           beyond: Sequence[beyond_mod.Section] = ()) -> str:
     """REPORT.md: the verdict table, the rule, one section per claim, the differences from the
     paper and the provenance.
 
@@ -587,6 +649,7 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
       line: the switching-line probes (``switching_line.analyze``) and their figures, after
         the headroom.
       ladder: the learnability ladder (``ladder.analyze``) and its figure, after the studies.
+      beyond: the study "beyond" per dynamics (``beyond.analyze``), after the studies.
     """
     seeds = sorted({m["seeds"] for m in runs_meta}) if runs_meta else []
     out = ["# Section V of the Q-RAN paper, reproduced over seeds", ""]
@@ -630,6 +693,8 @@ def render(results: Sequence[ClaimResult], provenance: Mapping[str, Any],
         out += render_controls(controls)
     if studies is not None:
         out += render_studies(studies, takes)
+    for section in beyond:
+        out += render_beyond(section)
     out += render_ladder(ladder or LadderSection())
     diffs = differences(results)
     out += ["## Where the results differ from the paper", ""]

@@ -77,7 +77,7 @@ STUDIES: tuple[StudySpec, ...] = (
               "1's run.", False),
     StudySpec("beyond", "Past the behaviour: learning from its own episodes",
               "After the prior's 23 episodes the behaviour becomes epsilon-greedy on the "
-              "learner's own Q (with or without a fallback on the prior), and training goes on "
+              "learner's own Q (plain, with a fallback on the prior, or SPIBB's), and training goes on "
               "to 300 episodes, for poly-1 RLS-TD, LSPI and Q-RAN with a global part, beside "
               "each trained on the prior's behaviour alone, and the constructive learners with "
               "a global part (kernel LSPI, Bellman-error basis functions) on the prior's data; "

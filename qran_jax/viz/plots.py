@@ -179,11 +179,13 @@ FIGURES = ("learning", "neurons", "trajectories", "profiles", "policy", "sweep")
 FIG_BOOT = 500  # bootstrap resamples of the learning-curve bands
 CONTROLLER_STYLE = {"linear": ("tab:green", "-."), "ran": ("black", "--"),
                     "qran": ("tab:red", "-"), "linear_discrete": ("tab:olive", ":"),
-                    "ran_discrete": ("tab:gray", ":"), "qran_fallback": ("tab:purple", "-")}
+                    "ran_discrete": ("tab:gray", ":"), "qran_fallback": ("tab:purple", "-"),
+                    "qran_spibb": ("tab:brown", "-")}
 CONTROLLER_NAME = {"linear": "linear (eq. 15)", "ran": "RAN (supervised)", "qran": "Q-RAN",
                    "linear_discrete": "linear, discretized (behaviour)",
                    "ran_discrete": "RAN, discretized (behaviour)",
-                   "qran_fallback": "Q-RAN falling back on the prior"}
+                   "qran_fallback": "Q-RAN falling back on the prior",
+                   "qran_spibb": "Q-RAN with SPIBB (the prior where data are few)"}
 
 
 class PlotError(ValueError):

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qran_jax.learn import qlearning, ran
+from qran_jax.learn import qlearning
 from qran_jax.run import agent, cpu_tuning, engine, results
 from qran_jax.run import config as cfg_mod
 from qran_jax.tasks import docking
@@ -111,23 +111,30 @@ def load_source(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Sourc
 
 
 def allowed_controllers(source: Source) -> tuple[str, ...]:
-    """A run's evaluated controllers; any controller for a config file."""
-    return source.config.experiment.controllers if source.run_dir else cfg_mod.CONTROLLERS
+    """A run's evaluated controllers; any controller for a config file. Never "qran_spibb": it
+    acts on the agent's SPIBB visit counts, which a run does not save (``choose`` says so)."""
+    named = source.config.experiment.controllers if source.run_dir else cfg_mod.CONTROLLERS
+    return tuple(c for c in named if c != cfg_mod.SPIBB)
 
 
 def choose(source: Source, controller: str | None, seed: int, pose: int,
            condition: int = 0) -> Choice:
     """Checks the episode's indices against the source; the default controller is "qran" if
-    evaluated, else the first evaluated one.
+    evaluated, else the first evaluated one that can be replayed (``allowed_controllers``).
 
     Raises:
-      RenderError: a controller, seed, pose or condition that the source does not have.
+      RenderError: a controller, seed, pose or condition that the source does not have, or
+        "qran_spibb" (not replayed).
     """
     exp = source.config.experiment
     n_cond = len(cfg_mod.conditions(source.config))
     allowed = allowed_controllers(source)
     if controller is None:
-        controller = "qran" if "qran" in exp.controllers else exp.controllers[0]
+        controller = "qran" if "qran" in allowed else (allowed or exp.controllers)[0]
+    if controller == cfg_mod.SPIBB:
+        raise RenderError(f"--controller {controller!r}: not replayed (it acts on the agent's "
+                          "visit counts, which runs do not save); allowed: "
+                          f"{', '.join(allowed) or 'none'}")
     if controller not in allowed:
         what = f"not evaluated by {source.name}" if source.run_dir else "unknown"
         raise RenderError(f"--controller {controller!r}: {what}; allowed: {', '.join(allowed)}")
@@ -348,8 +355,8 @@ def training_plan(config: cfg_mod.Config, choice: Choice, batch: str = "seed") -
     cond = group.conditions[pos]
     rows = engine.make_setups([cond], choice.seed + 1, exp.root_seed)
     one = jax.tree.map(lambda x: x[choice.seed:choice.seed + 1], rows)
-    return Training(program, engine.Group((choice.condition,), (cond,), needs_sup), one, 0, cond,
-                    batch)
+    return Training(program, engine.Group((choice.condition,), (cond,), needs_sup,
+                                          group.needs_visits), one, 0, cond, batch)
 
 
 def missing_nets(source: Source, choice: Choice) -> str:
@@ -388,7 +395,7 @@ def saved_nets(source: Source, plan: Training, choice: Choice) -> tuple[Any, Any
     if choice.controller == "linear":
         return None, None
     nets = tuple(results.saved_net(source.arrays, prefix, shapes, choice.condition, choice.seed)
-                 for prefix, shapes in zip(results.NET_PREFIXES, net_shapes(plan.cond),
+                 for prefix, shapes in zip(results.NET_PREFIXES, agent.net_shapes(plan.cond),
                                            strict=True))
     if any(net is None for net in nets):
         raise RenderError(f"--batch saved: the networks in {source.run_dir / 'metrics.npz'} do "
@@ -431,15 +438,9 @@ def replay_names(config: cfg_mod.Config, cond: agent.Condition, controller: str
     """The controllers whose replays share a compiled program with ``controller``'s, those of
     the evaluation's program (``agent.program_names`` of the condition's prior, as the engine
     takes it) with ``controller`` among them: the replays of a claim and of a sweep of its
-    config are one program."""
-    return agent.program_names((*config.experiment.controllers, controller), cond.q.prior)
-
-
-def net_shapes(cond: agent.Condition) -> tuple[Any, Any]:
-    """The shapes of a condition's (Q-network, supervised net), as ``jax.eval_shape`` gives."""
-    return jax.eval_shape(lambda key: (qlearning.init_net(cond.ran, cond.q, key,
-                                                          agent.state_dim(cond)),
-                                       ran.init(cond.supervised_ran)), jax.random.key(0))
+    config are one program. "qran_spibb" is left out: it is never replayed (``choose``)."""
+    names = agent.program_names((*config.experiment.controllers, controller), cond.q.prior)
+    return tuple(n for n in names if n != cfg_mod.SPIBB)
 
 
 def placeholder_nets(cond: agent.Condition, net: Any, prior_net: Any) -> tuple[Any, Any]:
@@ -448,7 +449,7 @@ def placeholder_nets(cond: agent.Condition, net: Any, prior_net: Any) -> tuple[A
     if net is not None and prior_net is not None:
         return net, prior_net
     return tuple(jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), like) if n is None else n
-                 for n, like in zip((net, prior_net), net_shapes(cond), strict=True))
+                 for n, like in zip((net, prior_net), agent.net_shapes(cond), strict=True))
 
 
 def replay(source: Source, choice: Choice, batch: str = "seed",

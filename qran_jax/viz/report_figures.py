@@ -267,3 +267,15 @@ def ladder_figure(docs: Sequence[Mapping[str, Any]], fig_dir: Path) -> str:
                               "intervals)")
     path = plots.save(fig, fig_dir / "ladder.png")
     return f"{fig_dir.name}/{path.name}"
+
+
+def beyond_figure(section: Mapping[str, Any], seeds: int, fig_dir: Path) -> str:
+    """The study "beyond"'s learning and basis-size curves; its path as REPORT.md links it."""
+    from qran_jax.viz import plots, study_plots
+
+    suffix = f"-{section['dynamics']}" if section.get("dynamics") else ""
+    fig = study_plots.beyond_figure(section, f"past the behaviour: greedy success, steps and "
+                                             f"basis size against training episodes ({seeds} "
+                                             "seeds per part, 95 % intervals)")
+    path = plots.save(fig, fig_dir / f"beyond-curves{suffix}.png")
+    return f"{fig_dir.name}/{path.name}"

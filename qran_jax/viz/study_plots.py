@@ -205,3 +205,44 @@ def ladder_figure(docs: Sequence[Mapping[str, Any]], title: str) -> Figure:
     hold_ax.set_xlabel("decision period H (steps each choice is held)")
     fig.suptitle(title, fontsize=10)
     return fig
+
+
+STEPS_FROM = 0.5  # the least success rate at which the beyond figure draws the steps
+
+
+def beyond_figure(section: Mapping[str, Any], title: str) -> Figure:
+    """The study "beyond" (``study.beyond.Section.to_dict()``) in three panels against training
+    episodes: greedy success (95 % bands), the mean steps of the successful episodes, and the
+    basis size (mean over seeds), a line per part; the behaviour policy and the rollout step at
+    H = 1 (where run) as dashed references. Steps are drawn where at least ``STEPS_FROM`` of the
+    episodes docked (a mean over a few lucky episodes says little)."""
+    fig = Figure(figsize=(14.0, 4.4), layout="constrained")
+    rate_ax, steps_ax, basis_ax = fig.subplots(1, 3)
+    cmap = matplotlib.colormaps["tab10"]
+    for i, part in enumerate(section["parts"]):
+        colour = cmap(i % 10)
+        pts = part["points"]
+        e = [p["episodes"] for p in pts]
+        rate_ax.plot(e, [p["rate"]["rate"] for p in pts], marker="o", color=colour,
+                     label=part["name"])
+        rate_ax.fill_between(e, [p["rate"]["ci"][0] for p in pts],
+                             [p["rate"]["ci"][1] for p in pts], color=colour, alpha=0.12)
+        steps_ax.plot(e, [p["steps"]["mean"] if p["rate"]["rate"] >= STEPS_FROM else np.nan
+                          for p in pts], marker="o", color=colour)
+        basis_ax.plot(np.arange(1, len(part["basis"]) + 1), part["basis"], color=colour)
+    refs = [("behaviour policy", section["references"].get("linear_discrete"), "black")]
+    refs += [(f"rollout step, H = {d['decision_period']}", d["improved"], "tab:red")
+             for d in section.get("rollout", ()) if d.get("decision_period") == 1]
+    for name, ref, colour in refs:
+        if ref is not None:
+            rate_ax.axhline(ref["rate"]["rate"], color=colour, ls="--", lw=1, label=name)
+            steps_ax.axhline(ref["steps"]["mean"], color=colour, ls="--", lw=1)
+    rate_ax.set(xlabel="training episodes", ylabel="greedy success", ylim=(-0.03, 1.03))
+    steps_ax.set(xlabel="training episodes",
+                 ylabel=f"steps of the successful episodes (success >= {STEPS_FROM})")
+    basis_ax.set(xlabel="training episodes", ylabel="basis size (mean over seeds)")
+    for ax in (rate_ax, steps_ax, basis_ax):
+        ax.grid(alpha=0.3)
+    rate_ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    return fig
