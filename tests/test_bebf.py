@@ -4,6 +4,8 @@ TD error falls."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -63,3 +65,18 @@ def test_growth_keeps_units_while_the_held_out_error_falls():
     # a unit that does not help is not kept: on data a line fits exactly (r = 0), none is
     flat = data._replace(reward=jnp.zeros_like(data.reward))
     assert int(bebf.refit(RAN, CFG, net, flat).count) == 0
+
+
+def test_with_no_unit_it_is_poly1_lspi():
+    """BEBF's solve on a basis of no unit is LSPI over poly degree 1, by the "lspi" learner's
+    own code (the empty units' weights stay 0)."""
+    data = chain(600, seed=2)
+    cfg = dataclasses.replace(CFG, lspi_iterations=3)
+    empty = klspi.feature_map(cfg, jnp.zeros((RAN.capacity, 2), jnp.float32), jnp.int32(0))
+    theta = np.asarray(bebf.solve(cfg, empty, data)).reshape(2, 3 + RAN.capacity)
+    lspi_cfg = dataclasses.replace(cfg, approximator="lspi", features="poly", poly_degree=1)
+    lspi = qlearning.LEARNERS["lspi"]
+    want = lspi.refit(RAN, lspi_cfg, lspi.init(RAN, lspi_cfg, jax.random.key(0), 2), data)
+    np.testing.assert_allclose(theta[:, :3].ravel(), np.asarray(want.theta), rtol=1e-4,
+                               atol=1e-5)
+    np.testing.assert_array_equal(theta[:, 3:], 0.0)
