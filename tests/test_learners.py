@@ -324,3 +324,22 @@ def test_ran_rls_over_a_growing_basis_is_the_ridge_solve_of_its_features():
     want = np.linalg.solve(phi.T @ phi + RR_Q.rls_ridge * np.eye(phi.shape[1]),
                            phi.T @ np.asarray(data.reward, np.float64))
     np.testing.assert_allclose(net.rls.inv @ net.rls.b, want, rtol=2e-3, atol=2e-4)
+
+
+def test_ran_rls_with_lms_weights_takes_the_normalized_lms_step_a_numpy_loop_takes():
+    """``ran_rls_weights = "lms"``: per transition w += lr delta phi / |phi|^2 over the
+    features with the new unit active, delta against the greedy bootstrap before the step."""
+    cfg = dataclasses.replace(RR_Q, ran_rls_weights="lms", lms_lr=0.5)
+    data = _transitions(40, seed=5, terminal=False)
+    net = qlearning.init_net(RR_RAN, cfg, jax.random.key(0), 2)
+    w = np.zeros(np.asarray(net.rls.b).shape, np.float64)
+    for s, a, r, d, s2 in zip(data.s, data.a, data.reward, data.discount, data.s_next,
+                              strict=True):
+        q_next = np.asarray(ran_rls.all_q_features(RR_RAN, net, s2), np.float64) @ w
+        q_s = np.asarray(ran_rls.q_features(RR_RAN, net, s, a), np.float64) @ w
+        delta = float(r) + float(d) * q_next.max() - q_s
+        net, _ = qlearning.learn(RR_RAN, cfg, net, s, a, r, s2, d == 0.0, discount=d)
+        x = np.asarray(ran_rls.q_features(RR_RAN, net, s, a), np.float64)
+        w = w + 0.5 * delta * x / (x @ x)
+        np.testing.assert_allclose(np.asarray(net.rls.theta), w, rtol=1e-4, atol=1e-5)
+    assert int(net.units.count.sum()) >= 1  # units grew and took their share of the steps

@@ -91,8 +91,9 @@ class QConfig:
         target's variants (``double``, ``advantage``, ``clip_targets``) do not apply) or
         "ran_rls" (beyond the paper, issue 43: Q-RAN with a global part, ``ran_rls``: per
         action a linear part on [1, alpha, beta] plus Gaussian units grown by eqs. 8-9 on the
-        TD error, every output weight by recursive least-squares TD; ``ran.capacity`` units
-        per action; the same restrictions as "rls") or "lms" (beyond the paper: a linear Q over
+        TD error, every output weight by recursive least-squares TD, or with
+        ``ran_rls_weights = "lms"`` by one normalized LMS step of ``lms_lr``; ``ran.capacity``
+        units per action; the same restrictions as "rls") or "lms" (beyond the paper: a linear Q over
         ``features`` by one normalized LMS step of ``lms_lr`` per transition: the ladder's
         online estimator) or a batch learner of ``batch_learners`` over ``features`` ("lstdq",
         "lspi", "mc", "bc": the ladder's estimators, solved over the agent's own transitions
@@ -121,7 +122,11 @@ class QConfig:
       rls_ridge: the least-squares learners' ridge ("rls": its solve starts from
         (ridge I)^-1; "lstdq", "lspi", "mc", "bc": added to the normal equations' diagonal;
         > 0).
-      lms_lr: the "lms" learner's normalized LMS step (1 moves Q(s, a) onto the target).
+      lms_lr: the "lms" learner's normalized LMS step (1 moves Q(s, a) onto the target), and
+        "ran_rls"'s with ``ran_rls_weights = "lms"``.
+      ran_rls_weights: how "ran_rls" fits its output weights: "rls" (recursive least-squares
+        TD, the default) or "lms" (a normalized LMS step of the TD error per transition: the
+        RAN's own kind of update, eq. 10's weight step, normalized and without eq. 11's decay).
       kernel_width: "klspi"'s Gaussian kernel width sigma, in normalized state units (> 0).
       ald_threshold: "klspi"'s ALD threshold nu: a state enters the dictionary when its
         kernel's squared distance from the dictionary's span exceeds it (0 to 1).
@@ -195,6 +200,7 @@ class QConfig:
     features: str = "poly"
     rls_ridge: float = 1e-3
     lms_lr: float = 0.1
+    ran_rls_weights: str = "rls"
     kernel_width: float = 0.1
     ald_threshold: float = 0.5
     kernel_ridge: float = 1.0
@@ -245,6 +251,7 @@ class QConfig:
         check_choice(own, "features", self.features, feat.KINDS)
         check_range(own, "rls_ridge", self.rls_ridge, 0.0, 1e6, lo_open=True)
         check_range(own, "lms_lr", self.lms_lr, 0.0, 2.0, lo_open=True)
+        check_choice(own, "ran_rls_weights", self.ran_rls_weights, ("rls", "lms"))
         check_range(own, "kernel_width", self.kernel_width, 0.0, 100.0, lo_open=True)
         check_range(own, "ald_threshold", self.ald_threshold, 0.0, 1.0)
         check_range(own, "kernel_ridge", self.kernel_ridge, 0.0, 1e6, lo_open=True)
@@ -312,7 +319,8 @@ jax.tree_util.register_dataclass(
     meta_fields=["actions", "epsilon_decay", "epsilon_tau", "epsilon_unit", "prior", "timeout",
                  "q_form", "state", "approximator", "mlp_hidden", "mlp_optimizer",
                  "tile_tilings", "tile_per_dim", "tile_hash", "poly_degree", "features",
-                 "lspi_iterations", "replay_capacity", "refit_every", "advantage",
+                 "lspi_iterations", "replay_capacity", "refit_every", "ran_rls_weights",
+                 "advantage",
                  "clip_targets",
                  "double", "decision_period", "behaviour_after", "behaviour_fallback",
                  "behaviour_spibb", "spibb_bins"],

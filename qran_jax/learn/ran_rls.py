@@ -15,7 +15,9 @@ Schoelkopf, 1999).
 The units reuse the RAN's buffers (``ran.RANState``, one per action: centres, widths, count
 and the novelty schedule; its own output weights stay 0): ``ran.capacity`` units per action, so
 the solve is over D = A (3 + capacity) features (keep ``ran.capacity`` small: 64 gives D = 134).
-With no unit (a huge ``err_threshold``) it is the "rls" learner on poly degree 1.
+With no unit (a huge ``err_threshold``) it is the "rls" learner on poly degree 1. With
+``qlearning.ran_rls_weights = "lms"`` the weights take a normalized LMS step of the TD error
+instead (the RAN's own kind of update, eq. 10's, for the linear part and the units alike).
 """
 
 from __future__ import annotations
@@ -80,7 +82,9 @@ def init(ran_config: ran.RANConfig, config: Any, key: jax.Array, m: int) -> RANR
     units = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_actions, *jnp.shape(x))),
                          ran.init(cfg))
     d = n_actions * (3 + ran_config.capacity)
-    return RANRLSState(units, batch.rls_init(d, config.rls_ridge), jnp.zeros((), jnp.int32))
+    # LMS weights live in b with inv = I, so that theta = inv b is theirs too
+    ridge = 1.0 if config.ran_rls_weights == "lms" else config.rls_ridge
+    return RANRLSState(units, batch.rls_init(d, ridge), jnp.zeros((), jnp.int32))
 
 
 def q(ran_config: ran.RANConfig, config: Any, net: RANRLSState, s: jax.Array) -> jax.Array:
@@ -117,7 +121,8 @@ def observe(ran_config: ran.RANConfig, config: Any, net: RANRLSState, s: jax.Arr
             action: jax.Array, reward: jax.Array, s_next: jax.Array, discount: jax.Array
             ) -> tuple[RANRLSState, LearnInfo]:
     """The TD error against the greedy bootstrap, the units' growth on it, then one
-    recursive LSTDQ step over the features with the new unit active."""
+    recursive LSTDQ step over the features with the new unit active (``ran_rls_weights =
+    "lms"``: one normalized LMS step of ``lms_lr`` on that error instead)."""
     theta = net.rls.theta
     q_s = all_q_features(ran_config, net, s) @ theta
     target = reward + discount * jnp.max(all_q_features(ran_config, net, s_next) @ theta)
@@ -125,8 +130,11 @@ def observe(ran_config: ran.RANConfig, config: Any, net: RANRLSState, s: jax.Arr
     units, inserted, refused = _grow(ran_config, net.units, s, action, error)
     grown = net._replace(units=units)
     x = q_features(ran_config, grown, s, action)
-    every = all_q_features(ran_config, grown, s_next)
-    rls = batch.rls_step(net.rls, x, every[jnp.argmax(every @ theta)], reward, discount)
+    if config.ran_rls_weights == "lms":
+        rls = net.rls._replace(b=batch.lms_update(net.rls.b, x, error, config.lms_lr))
+    else:
+        every = all_q_features(ran_config, grown, s_next)
+        rls = batch.rls_step(net.rls, x, every[jnp.argmax(every @ theta)], reward, discount)
     info = LearnInfo(td_error=error, target=target, inserted=inserted, refused=refused)
     return RANRLSState(units, rls, net.n_updates + 1), info
 
