@@ -555,7 +555,9 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--verbose", action="store_true", help="also a line per training chunk")
     # Test hooks, not part of the interface: overrides applied to every claim's config, and
     # another directory of claim configs.
-    rep.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help=argparse.SUPPRESS)
+    rep.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                     help="override one config value of every experiment (repeatable), e.g. "
+                          "--set env.start_distance_m=4.0")
     rep.add_argument("--config-dir", help=argparse.SUPPRESS)
     rep.set_defaults(func=_reproduce)
 

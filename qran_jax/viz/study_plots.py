@@ -218,9 +218,10 @@ def beyond_figure(section: Mapping[str, Any], title: str) -> Figure:
     episodes docked (a mean over a few lucky episodes says little)."""
     fig = Figure(figsize=(14.0, 4.4), layout="constrained")
     rate_ax, steps_ax, basis_ax = fig.subplots(1, 3)
-    cmap = matplotlib.colormaps["tab10"]
+    many = len(section["parts"]) > 10
+    cmap = matplotlib.colormaps["tab20" if many else "tab10"]
     for i, part in enumerate(section["parts"]):
-        colour = cmap(i % 10)
+        colour = cmap(i % (20 if many else 10))
         pts = part["points"]
         e = [p["episodes"] for p in pts]
         rate_ax.plot(e, [p["rate"]["rate"] for p in pts], marker="o", color=colour,
