@@ -387,3 +387,13 @@ def test_cells_identical_to_the_faithful_one_are_named_and_tau_explained():
     assert "23 to 230 here" in note  # tau ln(10)
     res.cells = res.cells[:1] + res.cells[3:]
     assert studies._identical_note(res) is None
+
+
+def test_the_rollout_step_runs_over_the_faithful_base_of_action_gap_and_beyond(plans):
+    """``reproduce.headroom_targets``: the base of each of ``HEADROOM_STUDIES`` that runs,
+    labelled by its id, and no other part of theirs (the claims' own targets aside)."""
+    exps = [e for s in ("action-gap", "beyond", "readings") for e in plans[s]]
+    targets = reproduce.headroom_targets(exps)
+    assert [label for label, _ in targets] == ["action-gap", "beyond"]
+    faithful = {e.claim: e.config for e in exps if e.study["part"] == "faithful"}
+    assert all(cfg is faithful[label] for label, cfg in targets)
