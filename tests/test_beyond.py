@@ -146,3 +146,20 @@ def test_the_section_renders_from_a_run_and_a_probe(tmp_path):
     assert "| rls-prior | rls | prior's |" in text
     assert "rollout step H = 1 (reference, 4 poses)" in text
     json.dumps(sec.to_dict(), default=float)  # report.json can hold it
+
+
+def test_from_another_start_the_bars_are_the_studys_own_references():
+    """From 4 m: poly1-rls's own steps at 23 episodes, and the rollout step's less the issue's
+    9-step margin (329 against 320 from 2 m)."""
+    rls = _part("rls-prior", "rls", 0, [_point(23, 0.99, 0.98, 535), _point(300, 1.0, 0.99, 532)])
+    ran = _part("ran-rls-own", "ran_rls", 23, [_point(23, 0.99, 0.985, 534),
+                                               _point(300, 0.995, 0.99, 523)])
+    roll = [{"decision_period": 1, "poses": 32, "improved": {"rate": {"rate": 1.0, "ci": [0.9, 1]},
+                                                             "steps": {"mean": 532.0}}}]
+    sec = beyond.Section([rls, ran], {}, roll, start_m=4.0)
+    match, past = beyond.bars(sec)
+    assert match["steps"] == 535 and past["steps"] == 523
+    assert beyond.matches(sec)["parts"] == ["ran-rls-own"]
+    assert beyond.past(sec)["parts"] == ["ran-rls-own"]
+    assert beyond.bars(beyond.Section([rls], {}, roll)) == (beyond.MATCH, beyond.PAST)
+    assert "its own steps from this start" in "\n".join(report.render_beyond(sec))

@@ -18,12 +18,14 @@ learner's greedy action in place of the prior's). Per part this module gives:
 
 And the issue's two questions: does a constructive learner match poly-1 RLS-TD at 23 episodes
 (``MATCH``), and does a learner on its own episodes dock past the rollout step by 300
-(``PAST``)?
+(``PAST``)? Those are the issue's bars from 2 m; from another start ``bars`` takes their steps
+from the study's own references.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -40,10 +42,14 @@ from qran_jax.study import ladder
 
 STUDY = "beyond"
 CONSTRUCTIVE = ("ran", "ran_rls", "klspi", "bebf")  # approximators that grow their basis
-# Issue 43's bars: success lower bound and mean steps at 23 episodes (poly1-rls: 0.99 in 332),
-# and success and steps by 300 episodes on its own episodes (the rollout step H = 1: 329).
+# Issue 43's bars, from 2 m: success lower bound and mean steps at 23 episodes (poly1-rls: 0.99
+# in 332), and success and steps by 300 episodes on its own episodes (the rollout step H = 1:
+# 329). From another start the steps are the study's own references (``bars``).
 MATCH = {"episodes": 23, "lower": 0.98, "steps": 332.0}
 PAST = {"episodes": 300, "rate": 0.99, "steps": 320.0}
+ISSUE_START_M = 2.0
+ROLLOUT_2M = 329.0  # the rollout step's steps at H = 1 from 2 m that PAST is 9 below
+POLY1_RLS = "rls-prior"  # the part that is poly1-rls on the prior's data
 REFERENCE_NAMES = {"linear": "linear controller", "linear_discrete": "behaviour policy"}
 PROBE_TRAJECTORIES = 32  # episodes of the behaviour whose states the reasons are read at
 Probe = tuple[np.ndarray, np.ndarray, np.ndarray]  # (states, true gap's sign, prior's action)
@@ -77,9 +83,10 @@ class Section:
     rollout: list[dict[str, Any]]
     dynamics: str = ""
     figure: str | None = None
+    start_m: float = ISSUE_START_M
 
     def to_dict(self) -> dict[str, Any]:
-        return {"parts": [dataclasses.asdict(p) for p in self.parts],
+        return {"parts": [dataclasses.asdict(p) for p in self.parts], "start_m": self.start_m,
                 "references": self.references, "match": matches(self), "past": past(self),
                 "rollout": [{k: v for k, v in d.items() if k != "config"} for d in self.rollout],
                 "dynamics": self.dynamics, "figure": self.figure}
@@ -171,27 +178,48 @@ def analyze(runs: Sequence[RunData], rollout: Sequence[Mapping[str, Any]] = (),
             if c not in agent.LEARNED and c not in refs:
                 g, st, _ = run.eval(c)
                 refs[c] = _outcome(g, st)
-    return Section(parts, refs, [dict(d) for d in rollout], dynamics)
+    start = float((runs[0].config.get("env") or {}).get("start_distance_m", ISSUE_START_M)) \
+        if runs else ISSUE_START_M
+    return Section(parts, refs, [dict(d) for d in rollout], dynamics, start_m=start)
+
+
+def bars(section: Section) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(``MATCH``, ``PAST``) as the section applies them. From the issue's 2 m they are the
+    issue's; from another start their steps are poly1-rls's own at 23 episodes (the rls-prior
+    part) and the rollout step's at H = 1 less the issue's margin below it (329 - 320 steps),
+    where the study has them: "past" means as far below one step of policy iteration as the
+    issue asks from 2 m."""
+    if section.start_m == ISSUE_START_M:
+        return dict(MATCH), dict(PAST)
+    rls = next((p for p in section.parts if p.name == POLY1_RLS), None)
+    at = rls.at(MATCH["episodes"]) if rls else None
+    roll = next((d for d in section.rollout if d.get("decision_period") == 1), None)
+    match = {**MATCH, "steps": at["steps"]["mean"] if at else math.nan}
+    margin = ROLLOUT_2M - PAST["steps"]
+    past = {**PAST, "steps": roll["improved"]["steps"]["mean"] - margin if roll else math.nan}
+    return match, past
 
 
 def matches(section: Section) -> dict[str, Any]:
-    """Which constructive parts match poly-1 RLS-TD at 23 episodes (``MATCH``), and the best."""
-    rows = [(p, p.at(MATCH["episodes"])) for p in section.parts if p.learner in CONSTRUCTIVE]
+    """Which constructive parts match poly-1 RLS-TD at 23 episodes (``bars``), and the best."""
+    bar = bars(section)[0]
+    rows = [(p, p.at(bar["episodes"])) for p in section.parts if p.learner in CONSTRUCTIVE]
     rows = [(p, q) for p, q in rows if q is not None]
-    ok = [p.name for p, q in rows if q["rate"]["ci"][0] >= MATCH["lower"]
-          and q["steps"]["mean"] <= MATCH["steps"]]
+    ok = [p.name for p, q in rows if q["rate"]["ci"][0] >= bar["lower"]
+          and q["steps"]["mean"] <= bar["steps"]]
     best = max(rows, key=lambda r: r[1]["rate"]["rate"], default=(None, None))
-    return {"bar": MATCH, "parts": ok, "best": best[0].name if best[0] else None,
+    return {"bar": bar, "parts": ok, "best": best[0].name if best[0] else None,
             "best_point": best[1]}
 
 
 def past(section: Section) -> dict[str, Any]:
-    """Which own-episode parts dock past the rollout step (``PAST``) at a point by 300
+    """Which own-episode parts dock past the rollout step (``bars``) at a point by 300
     episodes, and the own-episode part whose final point docks most often, then fastest."""
+    bar = bars(section)[1]
     own = [p for p in section.parts if p.own_after > 0]
-    ok = [p.name for p in own for q in p.points if q["episodes"] <= PAST["episodes"]
-          and q["rate"]["rate"] >= PAST["rate"] and q["steps"]["mean"] <= PAST["steps"]]
+    ok = [p.name for p in own for q in p.points if q["episodes"] <= bar["episodes"]
+          and q["rate"]["rate"] >= bar["rate"] and q["steps"]["mean"] <= bar["steps"]]
     best = max(own, key=lambda p: (p.points[-1]["rate"]["rate"],
                                    -p.points[-1]["steps"]["mean"]), default=None)
-    return {"bar": PAST, "parts": sorted(set(ok)), "best": best.name if best else None,
+    return {"bar": bar, "parts": sorted(set(ok)), "best": best.name if best else None,
             "best_point": best.points[-1] if best else None}

@@ -461,17 +461,22 @@ def render_beyond(section: beyond_mod.Section | None) -> list[str]:
     """The markdown of "Past the behaviour" (study "beyond", issue 43); none if not run."""
     if section is None:
         return []
-    d, m, p = section.to_dict(), beyond_mod.MATCH, beyond_mod.PAST
+    d = section.to_dict()
+    m, p = d["match"]["bar"], d["past"]["bar"]
+    own = section.start_m != beyond_mod.ISSUE_START_M  # the bars' steps: this start's own
     eps = sorted({q["episodes"] for part in section.parts for q in part.points})
     out = [f"## Past the behaviour{' (' + section.dynamics + ')' if section.dynamics else ''}",
            "", "The study `beyond` (docs/studies.md): each learner trained on the prior's "
            "behaviour, or on its own after `behaviour_after` episodes; greedy success [95 %] "
            "in mean steps at each point.", "",
            f"- Does a constructive learner match poly-1 RLS-TD at {m['episodes']} episodes "
-           f"(success lower bound >= {m['lower']} in <= {m['steps']:.0f} steps)? "
+           f"(success lower bound >= {m['lower']} in <= {fmt(m['steps'], '.0f')} steps"
+           f"{', its own steps from this start' if own else ''})? "
            + _answer(d["match"], "the best"),
-           f"- Does a learner on its own episodes dock >= {p['rate']} in <= {p['steps']:.0f} "
-           f"steps by {p['episodes']} episodes? " + _answer(d["past"], "the best at the end"),
+           f"- Does a learner on its own episodes dock >= {p['rate']} in <= "
+           f"{fmt(p['steps'], '.0f')} steps by {p['episodes']} episodes"
+           f"{', the rollout step from this start less 9' if own else ''}? "
+           + _answer(d["past"], "the best at the end"),
            "", "| part | learner | data | " + " | ".join(f"{e} ep." for e in eps)
            + " | basis at the end |", "|---" * (len(eps) + 4) + "|"]
     for part in section.parts:
