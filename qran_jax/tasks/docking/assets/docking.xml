@@ -12,8 +12,12 @@
   <compiler angle="radian" autolimits="true"/>
 
   <!-- 10 substeps per 0.1 s control period; semi-implicit Euler integrates the head joints'
-       damping implicitly, and the velocity servos' explicit damping is stable at dt/tau <= 0.5. -->
-  <option timestep="0.01" integrator="Euler">
+       damping implicitly, and the velocity servos' explicit damping is stable at dt/tau <= 0.5.
+       jacobian="sparse" makes MJX factor the 5 x 5 mass matrix by its own LDL over the joint
+       tree (a few fused element-wise ops) instead of batched cuSolver Cholesky and triangular
+       solves, two of each per substep on a GPU; MuJoCo C factors it the same way whatever this
+       says, and the scene has no constraint rows for the option to change. -->
+  <option timestep="0.01" integrator="Euler" jacobian="sparse">
     <flag contact="disable" constraint="disable"/>
   </option>
 
