@@ -9,8 +9,7 @@
 #      the MJX physics with the XML's sparse mass matrix (MJX's LDL) against the dense one
 #      (batched cuSolver Cholesky and cuBLAS triangular solves);
 #   2. kinematic: experiments/profile_parts.py, paper claims' settings (online-2m, camera), 1024
-#      seeds, XLA flags at their defaults: the training step, and the evaluation in blocks of
-#      engine.eval_block("gpu") steps against blocks of 1;
+#      seeds, XLA flags at their defaults: compiles, the training step, the evaluation;
 #   3. kinematic-cb: the same with the while loops and conditionals in XLA's command buffers
 #      (CUDA graphs; their predicates stay on the device);
 #   4. kinematic-at0: run 2 with XLA's GPU autotuning off (--xla_gpu_autotune_level=0): how

@@ -473,13 +473,6 @@ def profile(a: argparse.Namespace) -> dict:
         direct = lambda: engine.eval_batch(setups, agents.net, agents.prior_net,  # noqa: E731
                                            index, row_ids, exp.eval_poses, names)
         _, batch_s = timed(direct)
-        # Side by side: the loop checking for its end after every step, as before blocks.
-        single = lambda: engine.eval_batch(setups, agents.net, agents.prior_net,  # noqa: E731
-                                           index, row_ids, exp.eval_poses, names, block=1)
-        timed(single)
-        clock.take()
-        _, single_s = timed(single)
-        block = engine.eval_block(jax.default_backend())
         out = outcomes[CONTROLLER]
         steps = np.asarray(out.steps)
         iters = int(min(int(cond.env.t_max), int(steps.max())))
@@ -488,14 +481,11 @@ def profile(a: argparse.Namespace) -> dict:
                            episodes=int(steps.size), mean_steps=float(steps.mean()),
                            success_rate=float(np.asarray(out.success).mean()),
                            us_per_iteration=1e6 * eval_s / max(iters, 1),
-                           us_per_iteration_eval_batch=1e6 * batch_s / max(iters, 1),
-                           block=block, eval_batch_block_1_s=single_s)
+                           us_per_iteration_eval_batch=1e6 * batch_s / max(iters, 1))
         rows += [("eval qran (Program.evaluate)", eval_s, "s"),
                  ("  while-loop iterations", iters, "iters"),
                  ("  per iteration", 1e6 * eval_s / max(iters, 1), "us/iter"),
                  ("  per iteration, eval_batch alone", 1e6 * batch_s / max(iters, 1), "us/iter"),
-                 (f"  the same, blocks of 1 step (default {block})", 1e6 * single_s / max(iters, 1),
-                  "us/iter"),
                  ("  success rate", float(np.asarray(out.success).mean()), "share")]
         if a.trace_dir is not None:
             _, traces["eval"] = traced(a.trace_dir / "eval", iters, direct)

@@ -424,21 +424,3 @@ def test_reset_of_ended_episodes_only_is_exact(sensing, monkeypatch):
     assert (per_step == 1).any() and (per_step > 1).any()  # both paths of reset_batch ran
     for name in every:
         np.testing.assert_array_equal(every[name], some[name], err_msg=name)
-
-
-def test_evaluation_in_blocks_is_exact(monkeypatch):
-    """Evaluation episodes checked for their end once per block of 7 steps (a GPU's blocks, the
-    last crossing t_max = 330) give every array of single steps, trajectories to the bit."""
-    sets = ["env.t_max=330", "experiment.trajectory_seeds=1",
-            "experiment.controllers=['linear', 'qran']"]
-    jax.clear_caches()
-    single = run_arrays(engine.run(small_config(*sets), progress=False))
-    monkeypatch.setattr(engine, "eval_block", lambda backend: 7)
-    jax.clear_caches()
-    blocks = run_arrays(engine.run(small_config(*sets), progress=False))
-    steps = np.concatenate([single[k].ravel() for k in single if k.endswith("_steps")
-                            and k.startswith("eval_")])
-    assert (steps == 330).any() and (steps < 330).any()  # ends before and at t_max
-    assert single.keys() == blocks.keys()
-    for name in single:
-        np.testing.assert_array_equal(single[name], blocks[name], err_msg=name)

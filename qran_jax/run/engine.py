@@ -162,20 +162,9 @@ def refit_batch(setups: Setup, agents: Agent) -> Agent:
     return sharding.per_device(local)(setups, agents)
 
 
-def eval_block(backend: str) -> int:
-    """Evaluation steps run between two checks whether every episode has ended, on ``backend``.
-
-    A GPU reads a ``while_loop``'s predicate on the host at every trip, so there the check comes
-    once per block of 16 steps (the last block runs up to 15 steps past the end, masked; the
-    results are the same bits). A CPU checks for free and keeps blocks of 1.
-    """
-    return 1 if backend == "cpu" else 16
-
-
-@cpu_tuning.jit(static_argnames=("n_poses", "names", "block"))
+@cpu_tuning.jit(static_argnames=("n_poses", "names"))
 def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n_poses: int,
-               names: tuple[str, ...], visits: jax.Array | None = None,
-               block: int | None = None):
+               names: tuple[str, ...], visits: jax.Array | None = None):
     """Greedy evaluation of controller ``names[index]`` for every agent from every shared pose
     (``visits``: the agents' SPIBB counts, ``Agent.visits``, which "qran_spibb" reads).
 
@@ -188,17 +177,15 @@ def eval_batch(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, n
     Returns:
       (``Outcome`` of [agents, P], trajectories [D k, P, t_max, F] (the task's
       ``trajectory_fields``) and their [D k, P, t_max] mask of the steps before each episode
-      ended), k = ``len(rows)``, D the device count. ``block``: steps per check whether all
-      have ended (None: ``eval_block`` of the backend).
+      ended), k = ``len(rows)``, D the device count.
     """
-    block = eval_block(jax.default_backend()) if block is None else block
-    local = functools.partial(_eval_local, n_poses=n_poses, names=names, block=block)
+    local = functools.partial(_eval_local, n_poses=n_poses, names=names)
     return sharding.per_device(local, replicated=(3, 4))(setups, nets, priors, index, rows,
                                                          visits)
 
 
 def _eval_local(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, visits,
-                n_poses: int, names: tuple[str, ...], block: int):
+                n_poses: int, names: tuple[str, ...]):
     """``eval_batch`` on one device's agents."""
     keyed = jax.vmap(with_keys)(setups)
     t_max = setups.cond.env.t_max
@@ -216,21 +203,14 @@ def _eval_local(setups: Setup, nets, priors, index: jax.Array, rows: jax.Array, 
     traj = jnp.zeros((t_max, k, n_poses, len(fields)), jnp.result_type(float))
     mask = jnp.zeros((t_max, k, n_poses), bool)
 
-    def running(loop) -> jax.Array:
-        return (loop[0] < t_max) & jnp.any(~loop[1].done)
-
-    def body(_, loop):
-        # Past the end (within a block) the ended episodes keep their outcome, and rows past
-        # t_max are dropped: the trajectory keeps the zeros a loop of single steps leaves.
+    def body(loop):
         t, carry, traj, mask = loop
-        go, live = running(loop), ~carry.done[own] & mine
+        live = ~carry.done[own] & mine
         carry, row = step(keyed, nets, priors, visits, carry, t)
-        row = jnp.where(go, row[own], traj[jnp.minimum(t, t_max - 1)])
-        return (t + 1, carry, traj.at[t].set(row, mode="drop"),
-                mask.at[t].set(live, mode="drop"))
+        return (t + 1, carry, traj.at[t].set(row[own]), mask.at[t].set(live))
 
     _, carry, traj, mask = jax.lax.while_loop(
-        running, lambda loop: jax.lax.fori_loop(0, block, body, loop),
+        lambda loop: (loop[0] < t_max) & jnp.any(~loop[1].done), body,
         (jnp.zeros((), jnp.int32), start, traj, mask))
     return carry.out, (jnp.moveaxis(traj, 0, 2), jnp.moveaxis(mask, 0, 2))
 
