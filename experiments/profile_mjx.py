@@ -201,8 +201,8 @@ def dense_model(base):
 
     model = mujoco.MjModel.from_xml_path(str(md.XML_PATH))
     model.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
-    return mjx.put_model(model).replace(opt=mjx.put_model(model).opt.replace(
-        timestep=base.opt.timestep))
+    dense = mjx.put_model(model)
+    return dense.replace(opt=dense.opt.replace(timestep=base.opt.timestep))
 
 
 def restart(model, dyn):

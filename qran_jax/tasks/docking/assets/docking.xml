@@ -15,8 +15,9 @@
        damping implicitly, and the velocity servos' explicit damping is stable at dt/tau <= 0.5.
        jacobian="sparse" makes MJX factor the 5 x 5 mass matrix by its own LDL over the joint
        tree (a few fused element-wise ops) instead of batched cuSolver Cholesky and triangular
-       solves, two of each per substep on a GPU; MuJoCo C factors it the same way whatever this
-       says, and the scene has no constraint rows for the option to change. -->
+       solves, two of each per substep on a GPU (an MJX step is 1.45x faster on a CPU, as fast
+       on a GPU: docs/benchmarks.md); MuJoCo C factors it the same way whatever this says, and
+       the scene has no constraint rows for the option to change. -->
   <option timestep="0.01" integrator="Euler" jacobian="sparse">
     <flag contact="disable" constraint="disable"/>
   </option>
