@@ -110,11 +110,16 @@ def load_source(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Sourc
     return Source(config, config.experiment.name, None, None)
 
 
+def replayable(names: Sequence[str]) -> tuple[str, ...]:
+    """``names`` without "qran_spibb": it acts on the agent's SPIBB visit counts, which a run
+    does not save (``choose`` says so)."""
+    return tuple(c for c in names if c != cfg_mod.SPIBB)
+
+
 def allowed_controllers(source: Source) -> tuple[str, ...]:
-    """A run's evaluated controllers; any controller for a config file. Never "qran_spibb": it
-    acts on the agent's SPIBB visit counts, which a run does not save (``choose`` says so)."""
-    named = source.config.experiment.controllers if source.run_dir else cfg_mod.CONTROLLERS
-    return tuple(c for c in named if c != cfg_mod.SPIBB)
+    """A run's evaluated controllers; any controller for a config file (``replayable`` ones)."""
+    return replayable(source.config.experiment.controllers if source.run_dir
+                      else cfg_mod.CONTROLLERS)
 
 
 def choose(source: Source, controller: str | None, seed: int, pose: int,
@@ -438,9 +443,9 @@ def replay_names(config: cfg_mod.Config, cond: agent.Condition, controller: str
     """The controllers whose replays share a compiled program with ``controller``'s, those of
     the evaluation's program (``agent.program_names`` of the condition's prior, as the engine
     takes it) with ``controller`` among them: the replays of a claim and of a sweep of its
-    config are one program. "qran_spibb" is left out: it is never replayed (``choose``)."""
-    names = agent.program_names((*config.experiment.controllers, controller), cond.q.prior)
-    return tuple(n for n in names if n != cfg_mod.SPIBB)
+    config are one program (``replayable`` ones)."""
+    return replayable(agent.program_names((*config.experiment.controllers, controller),
+                                          cond.q.prior))
 
 
 def placeholder_nets(cond: agent.Condition, net: Any, prior_net: Any) -> tuple[Any, Any]:
